@@ -1,0 +1,1 @@
+"""MuJoCo locomotion envs: HalfCheetah, Ant, Hopper, SlimHumanoid and the crippled variants (m, d)."""

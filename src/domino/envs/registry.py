@@ -1,0 +1,79 @@
+"""The env table: ids, aliases, step limits, planning reward/termination fns and model specs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import torch
+
+# (obs [..., o], act [..., a], next_obs [..., o]) -> [...]
+RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+TerminationFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+class UnknownEnvError(KeyError):
+    """An env id or alias that is not registered."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it one readable line
+        return str(self.args[0])
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """How a world model treats this env's observations."""
+
+    absolute_target_dims: tuple[int, ...] = ()  # predicted as the next value, not as a Δ
+    angle_dims: tuple[int, ...] = ()  # replaced by (sin, cos) in the model input
+    dropped_input_dims: tuple[int, ...] = ()  # left out of the model input
+
+
+@dataclass(frozen=True)
+class EnvInfo:
+    """One registered env family: ``domino/<Name>-<confounders>-v0``."""
+
+    id: str
+    entry_point: str  # "module:Class"
+    max_episode_steps: int
+    reward_fn: RewardFn
+    termination_fn: TerminationFn | None = None
+    model_spec: ModelSpec = field(default_factory=ModelSpec)
+    kwargs: dict = field(default_factory=dict)
+
+    @property
+    def alias(self) -> str:
+        """Short CLI name, e.g. ``pendulum-m-l`` for ``domino/Pendulum-m-l-v0``."""
+        return self.id.removeprefix("domino/").removesuffix("-v0").lower()
+
+
+ENVS: dict[str, EnvInfo] = {}
+
+
+def add(info: EnvInfo) -> None:
+    ENVS[info.id] = info
+
+
+def env_info(env_id: str) -> EnvInfo:
+    """Look an env up by full id (``domino/Pendulum-m-l-v0``) or alias (``pendulum-m-l``)."""
+    if env_id in ENVS:
+        return ENVS[env_id]
+    for info in ENVS.values():
+        if env_id.lower() in (info.alias, info.id.lower()):
+            return info
+    raise UnknownEnvError(
+        f"unknown env {env_id!r}; valid ids: {', '.join(ENVS)} (or aliases: {', '.join(i.alias for i in ENVS.values())})"
+    )
+
+
+def get_reward_fn(env_id: str) -> RewardFn:
+    """Batched torch reward ``(obs, act, next_obs) -> [...]``, equal to the env's own reward."""
+    return env_info(env_id).reward_fn
+
+
+def get_termination_fn(env_id: str) -> TerminationFn | None:
+    """Batched torch termination flag ``(obs, act, next_obs) -> bool [...]``, or None if the env never terminates."""
+    return env_info(env_id).termination_fn
+
+
+def get_model_spec(env_id: str) -> ModelSpec:
+    return env_info(env_id).model_spec
