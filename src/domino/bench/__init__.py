@@ -1,0 +1,1 @@
+"""Speed benchmarks of the library's own parts (envs, planning)."""
