@@ -11,6 +11,8 @@ from domino.envs.registry import (
     EnvInfo,
     ModelSpec,
     UnknownEnvError,
+    describe,
+    describe_all,
     env_info,
     get_model_spec,
     get_reward_fn,
@@ -38,5 +40,5 @@ def make(env_id: str, **kwargs) -> gym.Env:
 __all__ = [
     "ENV_IDS", "ENVS", "ConfounderError", "ConfounderSpace", "EnvInfo", "ModelSpec",
     "UnknownEnvError", "env_info", "environment_key", "get_model_spec", "get_reward_fn",
-    "get_termination_fn", "make",
+    "get_termination_fn", "make", "describe", "describe_all",
 ]

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import torch
 
@@ -50,6 +51,7 @@ ENVS: dict[str, EnvInfo] = {}
 
 
 def add(info: EnvInfo) -> None:
+    """Register one env family (called by the env modules at import)."""
     ENVS[info.id] = info
 
 
@@ -77,3 +79,39 @@ def get_termination_fn(env_id: str) -> TerminationFn | None:
 
 def get_model_spec(env_id: str) -> ModelSpec:
     return env_info(env_id).model_spec
+
+
+def env_class(env_id: str) -> type:
+    """The env class named by the entry point (``module:Class``) of an id or alias."""
+    module, _, name = env_info(env_id).entry_point.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def describe(env_id: str) -> dict[str, Any]:
+    """A JSON-ready summary: id, alias, obs/act dims, step limit, confounder names and every split's sets."""
+    info = env_info(env_id)
+    cls = env_class(info.id)
+    env = cls(**info.kwargs)
+    try:
+        obs_dim = int(env.observation_space.shape[0])
+        act_dim = int(env.action_space.shape[0])
+    finally:
+        env.close()
+    space = cls.space
+    return {
+        "id": info.id,
+        "alias": info.alias,
+        "obs_dim": obs_dim,
+        "act_dim": act_dim,
+        "max_episode_steps": info.max_episode_steps,
+        "confounders": list(space.names),
+        "splits": {
+            split: {name: [float(v) for v in values] for name, values in sets.items()}
+            for split, sets in space.splits.items()
+        },
+    }
+
+
+def describe_all() -> list[dict[str, Any]]:
+    """``describe`` of every registered env, in registration order."""
+    return [describe(env_id) for env_id in ENVS]
