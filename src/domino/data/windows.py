@@ -1,0 +1,328 @@
+"""History windows, prediction windows and env-grouped contrastive sampling (Algorithm 1), all vectorised."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from domino.data.store import TrajectoryStore
+
+
+def _to(obj, device: torch.device | str):
+    """Copy of a tensor dataclass with every tensor field moved to ``device``."""
+    return type(obj)(**{f.name: getattr(obj, f.name).to(device) for f in fields(obj)})
+
+
+@dataclass
+class History:
+    """The H_past (Δs, a) pairs before t, zero-padded at the episode start (padding at the oldest end)."""
+
+    delta: torch.Tensor  # [..., Hp, o]  s_{k+1} - s_k (raw)
+    act: torch.Tensor  # [..., Hp, a]
+    mask: torch.Tensor  # [..., Hp] float, 1 = real pair, 0 = padding
+
+    def to(self, device: torch.device | str) -> "History":
+        return _to(self, device)
+
+    def features(self) -> torch.Tensor:
+        """[..., Hp, o + a]: (Δs, a) concatenated per step (padding rows are zeros)."""
+        return torch.cat([self.delta, self.act], dim=-1)
+
+    def __getitem__(self, index) -> "History":
+        """Index the leading (batch) dims."""
+        return History(self.delta[index], self.act[index], self.mask[index])
+
+    @property
+    def length(self) -> int:
+        return int(self.mask.shape[-1])
+
+
+@dataclass
+class WindowBatch:
+    """A batch of (history before t, next H_future transitions from t) windows."""
+
+    history: History  # [B, Hp, ...]
+    obs: torch.Tensor  # [B, Hf, o]  s_{t+j}
+    act: torch.Tensor  # [B, Hf, a]  a_{t+j}
+    next_obs: torch.Tensor  # [B, Hf, o]  s_{t+j+1}
+    future_mask: torch.Tensor  # [B, Hf] float, 0 where t+j is past the episode end
+    env_index: torch.Tensor  # [B] long, index into store.env_keys()
+    episode: torch.Tensor  # [B] long
+    t: torch.Tensor  # [B] long
+
+    def to(self, device: torch.device | str) -> "WindowBatch":
+        out = {f.name: getattr(self, f.name).to(device) for f in fields(self)}
+        return WindowBatch(**out)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+@dataclass
+class ContrastiveBatch:
+    """Anchor windows, a positive from the same env_key, and K-1 negatives from other env_keys."""
+
+    anchor: History  # [B, Hp, ...]
+    positive: History  # [B, Hp, ...]
+    negatives: History  # [B, K-1, Hp, ...]
+    anchor_env: torch.Tensor  # [B] long
+    positive_env: torch.Tensor  # [B] long
+    negative_env: torch.Tensor  # [B, K-1] long
+
+    def to(self, device: torch.device | str) -> "ContrastiveBatch":
+        out = {f.name: getattr(self, f.name).to(device) for f in fields(self)}
+        return ContrastiveBatch(**out)
+
+
+def history_from_arrays(obs: np.ndarray, act: np.ndarray, t: int, length: int) -> History:
+    """One history window (shapes [length, ...]) of the pairs k = t-length..t-1 from obs [>=t+1, o], act [>=t, a]."""
+    obs = np.asarray(obs, dtype=np.float32)
+    act = np.asarray(act, dtype=np.float32)
+    if obs.ndim != 2 or act.ndim != 2:
+        raise ValueError(f"history_from_arrays wants obs [T+1, o] and act [T, a], got {obs.shape}, {act.shape}")
+    if t < 0 or obs.shape[0] < t + 1 or act.shape[0] < t:
+        raise ValueError(f"t={t} needs obs with >= {t + 1} rows and act with >= {t} rows; got {obs.shape[0]}, {act.shape[0]}")
+    if length < 1:
+        raise ValueError(f"history length must be >= 1, got {length}")
+    n = min(t, length)  # real pairs available
+    delta = np.zeros((length, obs.shape[1]), dtype=np.float32)
+    acts = np.zeros((length, act.shape[1]), dtype=np.float32)
+    mask = np.zeros(length, dtype=np.float32)
+    if n > 0:
+        delta[length - n :] = obs[t - n + 1 : t + 1] - obs[t - n : t]
+        acts[length - n :] = act[t - n : t]
+        mask[length - n :] = 1.0
+    return History(torch.from_numpy(delta), torch.from_numpy(acts), torch.from_numpy(mask))
+
+
+class _FlatData:
+    """All episodes of a store concatenated once (rebuilt when the store grows), for index-only sampling."""
+
+    def __init__(self, store: TrajectoryStore, device: torch.device | str) -> None:
+        if len(store) == 0:
+            raise ValueError("the trajectory store is empty; collect episodes before sampling")
+        eps = store.episodes
+        self.num_episodes = len(eps)
+        self.lengths = np.array([ep.length for ep in eps], dtype=np.int64)  # [E] transitions T_e
+        rows = self.lengths + 1
+        self.start = np.concatenate([[0], np.cumsum(rows)[:-1]]).astype(np.int64)  # [E] row of obs[0]
+        obs = np.concatenate([ep.obs for ep in eps], axis=0)  # [M, o], M = Σ (T_e + 1)
+        act_dim = eps[0].act.shape[1]
+        pad = np.zeros((1, act_dim), dtype=np.float32)
+        act = np.concatenate([a for ep in eps for a in (ep.act, pad)], axis=0)  # [M, a], aligned with obs rows
+        delta = np.zeros_like(obs)
+        delta[:-1] = obs[1:] - obs[:-1]  # row k: s_{k+1} - s_k (rows at an episode's last obs are never read)
+        self.obs = torch.from_numpy(obs).to(device)
+        self.act = torch.from_numpy(act).to(device)
+        self.delta = torch.from_numpy(delta).to(device)
+        self.device = torch.device(device)
+        # windows t = 0..T_e-1 of each episode, flattened
+        self.window_offset = np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)  # [E+1]
+        self.num_windows = int(self.window_offset[-1])
+        # env grouping: episodes sorted by env index
+        self.env_of_episode = store.env_index_per_episode()  # [E]
+        self.num_envs = len(store.env_keys())
+        self.env_order = np.argsort(self.env_of_episode, kind="stable")  # [E]
+        counts = np.bincount(self.env_of_episode, minlength=self.num_envs)
+        self.env_count = counts.astype(np.int64)  # [V]
+        self.env_first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)  # [V]
+
+    def _idx(self, a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.int64)).to(self.device)
+
+    def history(self, episode: np.ndarray, t: np.ndarray, length: int) -> History:
+        """Histories before t for any index shape [...] -> [..., Hp, ...]."""
+        k = t[..., None] - length + np.arange(length)  # [..., Hp] pair index within the episode
+        valid = k >= 0
+        rows = self.start[episode][..., None] + np.maximum(k, 0)
+        idx = self._idx(rows)
+        mask = torch.from_numpy(valid.astype(np.float32)).to(self.device)
+        delta = self.delta[idx] * mask[..., None]
+        act = self.act[idx] * mask[..., None]
+        return History(delta, act, mask)
+
+    def future(self, episode: np.ndarray, t: np.ndarray, length: int):
+        """(obs, act, next_obs [B, Hf, .], mask [B, Hf]); steps past the end repeat the last transition."""
+        j = t[:, None] + np.arange(length)  # [B, Hf]
+        last = self.lengths[episode][:, None] - 1
+        valid = j <= last
+        rows = self.start[episode][:, None] + np.minimum(j, last)
+        idx = self._idx(rows)
+        mask = torch.from_numpy(valid.astype(np.float32)).to(self.device)
+        return self.obs[idx], self.act[idx], self.obs[idx + 1], mask
+
+    def random_episode_of_env(self, env: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """A uniformly drawn episode of each given env index (any shape)."""
+        pick = (rng.random(env.shape) * self.env_count[env]).astype(np.int64)
+        return self.env_order[self.env_first[env] + pick]
+
+    def random_t(self, episode: np.ndarray, history: int, rng: np.random.Generator) -> np.ndarray:
+        """A uniform t in [min(history, T_e), T_e] per episode: a full history window where the episode allows."""
+        T = self.lengths[episode]
+        lo = np.minimum(history, T)
+        return lo + (rng.random(episode.shape) * (T - lo + 1)).astype(np.int64)
+
+
+def _default_rng(generator: np.random.Generator | None) -> np.random.Generator:
+    # tie an unseeded sampler to domino.utils.seed_everything (which seeds NumPy's global RNG)
+    return generator if generator is not None else np.random.default_rng(np.random.randint(0, 2**31 - 1))
+
+
+class _StoreView:
+    """Keeps a ``_FlatData`` of the store, rebuilt whenever the store has grown."""
+
+    def __init__(self, store: TrajectoryStore, device: torch.device | str) -> None:
+        self.store = store
+        self.device = device
+        self._flat: _FlatData | None = None
+
+    @property
+    def flat(self) -> _FlatData:
+        if self._flat is None or self._flat.num_episodes != len(self.store):
+            self._flat = _FlatData(self.store, self.device)
+        return self._flat
+
+
+class WindowSampler:
+    """Uniform (episode, t) windows: the H_past pairs before t and the H_future transitions from t."""
+
+    def __init__(
+        self,
+        store: TrajectoryStore,
+        history: int = 10,
+        future: int = 5,
+        generator: np.random.Generator | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if history < 1 or future < 1:
+            raise ValueError(f"history and future must be >= 1, got {history}, {future}")
+        self.store = store
+        self.history = history
+        self.future = future
+        self.rng = _default_rng(generator)
+        self._view = _StoreView(store, device)
+
+    @property
+    def num_windows(self) -> int:
+        """Number of distinct (episode, t) windows: Σ T_e."""
+        return self._view.flat.num_windows
+
+    def gather(self, episode: np.ndarray, t: np.ndarray) -> WindowBatch:
+        """The windows at the given (episode [B], t [B]), t in 0..T_e-1 (deterministic)."""
+        flat = self._view.flat
+        episode = np.asarray(episode, dtype=np.int64).reshape(-1)
+        t = np.asarray(t, dtype=np.int64).reshape(-1)
+        if episode.shape != t.shape:
+            raise ValueError(f"episode and t must have the same length, got {episode.shape} and {t.shape}")
+        if episode.size and (episode.min() < 0 or episode.max() >= flat.num_episodes):
+            raise ValueError(f"episode index out of range [0, {flat.num_episodes})")
+        if t.size and (t.min() < 0 or np.any(t >= flat.lengths[episode])):
+            raise ValueError("t out of range: windows start at t in 0..T_e-1")
+        hist = flat.history(episode, t, self.history)
+        obs, act, next_obs, mask = flat.future(episode, t, self.future)
+        return WindowBatch(
+            history=hist,
+            obs=obs,
+            act=act,
+            next_obs=next_obs,
+            future_mask=mask,
+            env_index=flat._idx(flat.env_of_episode[episode]),
+            episode=flat._idx(episode),
+            t=flat._idx(t),
+        )
+
+    def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        flat = self._view.flat
+        episode = np.searchsorted(flat.window_offset, w, side="right") - 1
+        return episode, w - flat.window_offset[episode]
+
+    def sample(self, batch_size: int) -> WindowBatch:
+        """``batch_size`` windows drawn uniformly over all (episode, t), with replacement."""
+        w = self.rng.integers(0, self._view.flat.num_windows, size=batch_size)
+        return self.gather(*self._split(w))
+
+    def epoch(self, batch_size: int, drop_last: bool = False) -> Iterator[WindowBatch]:
+        """Every (episode, t) exactly once, shuffled, in batches of ``batch_size`` (the last may be smaller)."""
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        perm = self.rng.permutation(self._view.flat.num_windows)
+        stop = len(perm) - (len(perm) % batch_size if drop_last else 0)
+        for i in range(0, stop, batch_size):
+            yield self.gather(*self._split(perm[i : i + batch_size]))
+
+
+class ContrastiveSampler:
+    """Algorithm 1's contrastive draws: positive from the SAME env_key, K-1 negatives from OTHER env_keys.
+
+    Env-grouped by construction (the released code's bug 1 drew both at random). Anchors of ``sample``:
+    env uniform, then episode uniform in it, then t uniform with a full history window where possible;
+    positives and negatives are drawn the same way (negative envs uniform over the other envs).
+    """
+
+    def __init__(
+        self,
+        store: TrajectoryStore,
+        history: int = 10,
+        num_negatives: int = 15,
+        generator: np.random.Generator | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        if history < 1:
+            raise ValueError(f"history must be >= 1, got {history}")
+        if num_negatives < 1:
+            raise ValueError(f"num_negatives (K-1) must be >= 1, got {num_negatives}")
+        self.store = store
+        self.history = history
+        self.num_negatives = num_negatives
+        self.rng = _default_rng(generator)
+        self._view = _StoreView(store, device)
+        self._check()
+
+    def _check(self) -> _FlatData:
+        flat = self._view.flat
+        if flat.num_envs < 2:
+            raise ValueError(
+                f"contrastive sampling needs episodes from >= 2 env_keys (negatives come from other environments); "
+                f"the store has {flat.num_envs}: {self.store.env_keys()}"
+            )
+        return flat
+
+    def sample_for(self, episode: np.ndarray, t: np.ndarray) -> ContrastiveBatch:
+        """Positives and negatives for the anchor windows at (episode [B], t [B]) (e.g. a WindowBatch's rows)."""
+        flat = self._check()
+        episode = np.asarray(episode.cpu() if isinstance(episode, torch.Tensor) else episode, dtype=np.int64).reshape(-1)
+        t = np.asarray(t.cpu() if isinstance(t, torch.Tensor) else t, dtype=np.int64).reshape(-1)
+        if episode.shape != t.shape:
+            raise ValueError(f"episode and t must have the same length, got {episode.shape} and {t.shape}")
+        if episode.size and (episode.min() < 0 or episode.max() >= flat.num_episodes):
+            raise ValueError(f"episode index out of range [0, {flat.num_episodes})")
+        if t.size and (t.min() < 0 or np.any(t > flat.lengths[episode])):
+            raise ValueError("t out of range: history windows end at t in 0..T_e")
+        rng = self.rng
+        anchor_env = flat.env_of_episode[episode]  # [B]
+        pos_ep = flat.random_episode_of_env(anchor_env, rng)
+        pos_t = flat.random_t(pos_ep, self.history, rng)
+        # negative envs uniform over the other V-1 envs: draw r in [0, V-2], skip the anchor's env
+        r = rng.integers(0, flat.num_envs - 1, size=(episode.size, self.num_negatives))  # [B, K-1]
+        neg_env = r + (r >= anchor_env[:, None])
+        neg_ep = flat.random_episode_of_env(neg_env, rng)
+        neg_t = flat.random_t(neg_ep, self.history, rng)
+        return ContrastiveBatch(
+            anchor=flat.history(episode, t, self.history),
+            positive=flat.history(pos_ep, pos_t, self.history),
+            negatives=flat.history(neg_ep, neg_t, self.history),
+            anchor_env=flat._idx(anchor_env),
+            positive_env=flat._idx(flat.env_of_episode[pos_ep]),
+            negative_env=flat._idx(flat.env_of_episode[neg_ep]),
+        )
+
+    def sample(self, batch_size: int) -> ContrastiveBatch:
+        """``batch_size`` anchors (env uniform, then episode, then t) with their positives and negatives."""
+        flat = self._check()
+        env = self.rng.integers(0, flat.num_envs, size=batch_size)
+        episode = flat.random_episode_of_env(env, self.rng)
+        t = flat.random_t(episode, self.history, self.rng)
+        return self.sample_for(episode, t)
