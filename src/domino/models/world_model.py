@@ -1,0 +1,160 @@
+"""Context-aware world model: encoder (+ momentum key copy), multi-head ensemble(s) and normalisers."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from domino.data.normalizer import Normalizer
+from domino.data.processing import input_obs_dim, model_input_obs, model_target, next_obs_from_target
+from domino.data.windows import History
+from domino.envs.registry import ModelSpec
+from domino.methods import ModelConfig
+from domino.models.encoder import ContextEncoder, MomentumEncoder
+from domino.models.ensemble import MultiHeadEnsemble
+
+
+class WorldModel(nn.Module):
+    """g(τ; φ) and f_φ(s' | s, a, c_1..c_N) with every normaliser as a buffer (so state_dict holds them)."""
+
+    def __init__(
+        self,
+        config: ModelConfig,
+        obs_dim: int,
+        act_dim: int,
+        model_spec: ModelSpec,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        config.validate()
+        self.config = config
+        self.spec = model_spec
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.ensemble_size = config.ensemble_size
+        self.num_heads = config.num_heads
+        self.history = config.history
+        self.context_size = config.context_size
+        in_obs = input_obs_dim(obs_dim, model_spec)
+        # normalisers: model input obs, action, forward target, encoder Δs (backward target below)
+        self.obs_norm = Normalizer(in_obs)
+        self.act_norm = Normalizer(act_dim)
+        self.target_norm = Normalizer(obs_dim)
+        self.delta_norm = Normalizer(obs_dim)
+        self.encoder: ContextEncoder | None = None
+        self.momentum: MomentumEncoder | None = None
+        if config.uses_context:
+            self.encoder = ContextEncoder(
+                config.history * (obs_dim + act_dim), config.encoder_heads, config.encoder_head_dim,
+                tuple(config.encoder_hidden), generator=generator,
+            )
+            if config.uses_momentum_encoder:
+                self.momentum = MomentumEncoder(self.encoder)
+        ens_kw = dict(
+            hidden_size=config.hidden_size, num_layers=config.num_layers,
+            logvar_max_init=config.logvar_max_init, logvar_min_init=config.logvar_min_init, generator=generator,
+        )
+        self.forward_model = MultiHeadEnsemble(
+            config.ensemble_size, in_obs + act_dim, self.context_size, obs_dim, num_heads=config.num_heads, **ens_kw
+        )
+        self.backward_model: MultiHeadEnsemble | None = None
+        if config.backward_weight > 0:
+            # CaDM: predict s_t from (s_{t+1}, a_t, c); one head
+            self.backward_model = MultiHeadEnsemble(
+                config.ensemble_size, in_obs + act_dim, self.context_size, obs_dim, num_heads=1, **ens_kw
+            )
+            self.back_target_norm = Normalizer(obs_dim)
+
+    # ---- normalisers ------------------------------------------------------------------------
+    @torch.no_grad()
+    def fit_normalizers(
+        self, obs: torch.Tensor, act: torch.Tensor, next_obs: torch.Tensor, delta: torch.Tensor
+    ) -> None:
+        """Fit every normaliser on transitions obs/act/next_obs [N, .] and encoder Δs [M, o]."""
+        self.obs_norm.fit(model_input_obs(obs, self.spec))
+        self.act_norm.fit(act)
+        self.target_norm.fit(model_target(obs, next_obs, self.spec))
+        self.delta_norm.fit(delta)
+        if self.backward_model is not None:
+            self.back_target_norm.fit(model_target(next_obs, obs, self.spec))
+
+    def model_input(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Raw obs [..., o], act [..., a] -> normalised model input [..., in_obs + a]."""
+        return torch.cat([self.obs_norm(model_input_obs(obs, self.spec)), self.act_norm(act)], dim=-1)
+
+    # ---- encoder ----------------------------------------------------------------------------
+    def encoder_input(self, history: History) -> torch.Tensor:
+        """History [..., Hp, .] -> flattened normalised (Δs, a) [..., Hp * (o + a)], zeros at padding."""
+        feats = torch.cat([self.delta_norm(history.delta), self.act_norm(history.act)], dim=-1)
+        return (feats * history.mask.unsqueeze(-1)).flatten(-2)
+
+    def encode_heads(self, history: History, key: bool = False) -> torch.Tensor:
+        """History [..., Hp, .] -> contexts [..., encoder_heads, head_dim]; ``key`` = the momentum encoder."""
+        if self.encoder is None:
+            lead = history.mask.shape[:-1]
+            return history.mask.new_zeros(*lead, 0, 0)
+        enc = self.encoder
+        if key:
+            if self.momentum is None:
+                raise ValueError(f"method {self.config.method!r} has no momentum key encoder (only mino, domino)")
+            enc = self.momentum.key
+        return enc(self.encoder_input(history))
+
+    def encode(self, history: History) -> torch.Tensor:
+        """History [B, Hp, .] -> context [B, context_size] (the N contexts concatenated; [B, 0] for vanilla)."""
+        if self.encoder is None:
+            return history.mask.new_zeros(history.mask.shape[0], 0)
+        return self.encode_heads(history).flatten(-2)
+
+    def momentum_update(self, momentum: float | None = None) -> None:
+        """EMA step of the key encoder (no-op without one)."""
+        if self.momentum is not None:
+            self.momentum.update(self.config.momentum if momentum is None else momentum)
+
+    # ---- prediction -------------------------------------------------------------------------
+    def _ctx(self, context: torch.Tensor | None) -> torch.Tensor | None:
+        if self.context_size == 0 or context is None:
+            return None
+        if context.shape[-1] != self.context_size:
+            raise ValueError(f"context must be [B, {self.context_size}], got {tuple(context.shape)}")
+        return context
+
+    def forward_normalised(
+        self, obs: torch.Tensor, act: torch.Tensor, context: torch.Tensor | None, head: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw obs/act [E, B, R, .], context [B, C] -> (mean, logvar) of the normalised target.
+
+        Shapes: [E, B, R, H, o] for head None (every head), else [E, B, R, o].
+        """
+        return self.forward_model(self.model_input(obs, act), self._ctx(context), head)
+
+    def backward_normalised(
+        self, next_obs: torch.Tensor, act: torch.Tensor, context: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """CaDM backward model: raw s_{t+1}, a_t [E, B, R, .], context [B, C] -> (mean, logvar) [E, B, R, o]."""
+        if self.backward_model is None:
+            raise ValueError("this model has no backward model (set backward_weight > 0, as the cadm preset does)")
+        x = self.model_input(next_obs, act)
+        head = torch.zeros(x.shape[1], dtype=torch.long, device=x.device)
+        return self.backward_model(x, self._ctx(context), head)
+
+    def predict(
+        self, obs: torch.Tensor, act: torch.Tensor, context: torch.Tensor, head: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Next-observation Gaussian in raw space.
+
+        obs [E, B, R, o], act [E, B, R, a], context [B, C] (shared by the R rows of env b), head [B] long
+        (None = the equal-weight mixture of the heads) -> (mean, std), each [E, B, R, o].
+        """
+        if head is None and self.num_heads > 1:
+            mean_n, logvar = self.forward_normalised(obs, act, context, None)  # [E, B, R, H, o]
+            var = logvar.exp()
+            mix_mean = mean_n.mean(-2)
+            mix_var = (var + mean_n.square()).mean(-2) - mix_mean.square()  # mixture moments
+            mean_n, std_n = mix_mean, mix_var.clamp_min(0).sqrt()
+        else:
+            if head is None:
+                head = torch.zeros(obs.shape[1], dtype=torch.long, device=obs.device)
+            mean_n, logvar = self.forward_normalised(obs, act, context, head)
+            std_n = (0.5 * logvar).exp()
+        target = self.target_norm.inverse(mean_n)
+        return next_obs_from_target(obs, target, self.spec), std_n * self.target_norm.std
