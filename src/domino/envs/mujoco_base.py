@@ -33,12 +33,14 @@ class MujocoConfoundedEnv(ConfoundedEnv):
 
     ``recompute_constants=True`` (default) calls ``mujoco.mj_setConst`` after the masses change, as
     MuJoCo's documentation requires: it recomputes ``body_subtreemass``, ``body_invweight0``,
-    ``dof_invweight0``, ``actuator_acc0`` and ``stat.meaninertia``/``meanmass``. The inverse
-    weights set the constraint impedance scaling, so heavier/lighter bodies also get a matching
-    contact/limit softness, and ``meaninertia`` scales the solver tolerance. ``False`` is the
-    reference code's behaviour: masses overwritten only, constants left at their nominal values
-    (contacts then act as if the bodies had their nominal masses). At mass = 1 both are identical
-    (``mj_setConst`` on the compiled model reproduces its constants bit for bit).
+    ``dof_invweight0``, ``dof_M0`` and ``actuator_acc0`` (``model.stat`` stays as compiled). The
+    inverse weights scale the constraint (contact, joint-limit) impedance, so with recomputation a
+    heavier robot also gets contacts of matching softness; ``False`` is the reference code's
+    behaviour: masses overwritten only, constants left at their nominal values (constraints then
+    behave as for the nominal masses). At mass = 1 both are identical (``mj_setConst`` on the
+    compiled model reproduces its constants bit for bit). At mass 1.5 the two differ by
+    ~1e-4 (Ant) to ~5e-2 (humanoid) in the state after one env step from rest, and the
+    trajectories diverge to O(1) within 20 steps (contacts are chaotic).
     """
 
     xml_file: ClassVar[str]
