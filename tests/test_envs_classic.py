@@ -226,3 +226,26 @@ def test_dynamics_broadcast_over_batch_dims():
     np.testing.assert_array_equal(out[1, 2], classic.cartpole_swingup_dynamics(states[1, 2], acts[1, 2], 12.0, 0.5))
     p = classic.pendulum_obs_dynamics(np.ones((5, 7, 3)) * [1, 0, 0], np.zeros((5, 7, 1)))
     assert p.shape == (5, 7, 3)
+
+
+@pytest.mark.parametrize(
+    "env_id, state, low, high, dim, sign",
+    [
+        # same hanging state, full push: the larger force scale gives the larger cart velocity (obs dim 1)
+        (classic.CARTPOLE_ID, [0.0, 0.0, np.pi, 0.0], {"force": 5.0}, {"force": 15.0}, 1, +1),
+        # the longer pole swings back more slowly from a tilt (θ̇, obs dim 4)
+        (classic.CARTPOLE_ID, [0.0, 0.0, 0.3, 0.0], {"length": 0.4}, {"length": 0.6}, 4, -1),
+        # upright at rest, full torque: heavier / longer → smaller θ̇ (obs dim 2)
+        (classic.PENDULUM_ID, [0.0, 0.0], {"mass": 0.75}, {"mass": 1.25}, 2, -1),
+        (classic.PENDULUM_ID, [0.0, 0.0], {"length": 0.75}, {"length": 1.25}, 2, -1),
+    ],
+)
+def test_env_confounder_changes_next_state(env_id, state, low, high, dim, sign):
+    nxt = []
+    for fixed in (low, high):
+        env = gym.make(env_id, fixed=fixed)
+        env.reset(seed=0)
+        env.unwrapped.state = np.array(state)
+        nxt.append(env.step(np.ones(1, dtype=np.float32))[0])
+    assert not np.array_equal(nxt[0], nxt[1])
+    assert sign * (abs(nxt[1][dim]) - abs(nxt[0][dim])) > 1e-4
