@@ -1,0 +1,257 @@
+"""Typed run configuration, YAML presets and dotted ``--set a.b=c`` overrides, validated on load."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+PRESET_DIR = Path(__file__).parent / "presets"
+
+
+class ConfigError(ValueError):
+    """A bad preset name, override or config value."""
+
+
+@dataclass
+class CollectConfig:
+    """Data collection per iteration (Algorithm 1, 'collect training samples')."""
+
+    episodes: int = 10  # appendix D.1: 10 trajectories per iteration
+    episode_length: int | str = 200  # appendix D.1: 200 steps; "env" = the env's step limit; "reference" = the release's
+    num_envs: int = 10  # episodes collected in parallel (planning batched across them)
+    random_first_iteration: bool = True  # iteration 0 acts uniformly at random (release)
+
+
+@dataclass
+class PlannerConfig:
+    """CEM-MPC (appendix D.1: 200 candidates, horizon 30; the rest from the release)."""
+
+    population: int = 200
+    horizon: int = 30
+    iterations: int = 5
+    elites: int = 50
+    alpha: float = 0.1
+    init_var: float = 0.25
+    particles: int = 20  # TS-inf: particles / ensemble_size per member
+    head_selection: str = "adaptive"  # "adaptive" (appendix D.4) or "average"
+    adapt_window: int = 10  # last real transitions used to pick the head
+    precision: str = "fp32"  # "fp32" or "medium" (bf16 matrix units, fp32 activations)
+    compile: bool = False  # torch.compile the imagined rollout
+
+
+@dataclass
+class EvalConfig:
+    """Evaluation after every iteration, on the test split (every setting) and on the train split."""
+
+    episodes_per_setting: int = 1
+    episode_length: int | str = 200
+    train_episodes: int = 4  # train-split episodes (random settings); 0 = skip
+    settings: str = "grid"  # "grid" = every combination of the test values; "corners" = low/high only
+
+
+@dataclass
+class RunConfig:
+    """Everything that defines a run; ``config.yaml`` in a run directory is this, resolved."""
+
+    env: str = "domino/Pendulum-m-l-v0"
+    method: str = "domino"
+    preset: str = "paper"
+    seed: int = 0
+    iterations: int = 10  # appendix D.1
+    torch_threads: int = 1  # one torch thread per run (sweeps run several runs side by side)
+    device: str = "cpu"
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    model: dict[str, Any] = field(default_factory=dict)  # ModelConfig fields (resolved by methods.model_config)
+
+
+def list_presets() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def load_preset(name: str) -> dict[str, Any]:
+    """A preset's dotted overrides (e.g. ``{"planner.horizon": 30}``)."""
+    path = PRESET_DIR / f"{name}.yaml"
+    if not path.exists():
+        raise ConfigError(f"unknown preset {name!r}; valid presets: {', '.join(list_presets())}")
+    data = yaml.safe_load(path.read_text()) or {}
+    return _flatten({k: v for k, v in data.items() if k != "description"})
+
+
+def preset_description(name: str) -> str:
+    data = yaml.safe_load((PRESET_DIR / f"{name}.yaml").read_text()) or {}
+    return str(data.get("description", "")).strip()
+
+
+def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"planner": {"horizon": 30}}`` -> ``{"planner.horizon": 30}``."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["planner.horizon=20", "model.lr=1e-3"]`` -> dict, values parsed as YAML scalars."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"malformed --set {item!r}; expected KEY=VALUE, e.g. planner.horizon=20")
+        try:
+            out[key] = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"malformed value in --set {item!r}: {exc}".splitlines()[0]) from exc
+    return out
+
+
+def _apply(cfg: RunConfig, key: str, value: Any) -> None:
+    """Set one dotted key on ``cfg``, keeping the field's declared type."""
+    section, _, name = key.partition(".")
+    if section == "model":
+        if not name:
+            raise ConfigError("--set model needs a field, e.g. model.lr=1e-3")
+        cfg.model[name] = value
+        return
+    target, attr = (cfg, section) if not name else (getattr(cfg, section, None), name)
+    fields = {f.name: f for f in dataclasses.fields(target)} if dataclasses.is_dataclass(target) else {}
+    if attr not in fields or dataclasses.is_dataclass(getattr(target, attr)) or "." in attr:
+        where = f"{section} keys" if name and fields else "keys"
+        valid = sorted(fields) if name and fields else [f.name for f in dataclasses.fields(RunConfig)]
+        raise ConfigError(f"unknown config key {key!r}; valid {where}: {', '.join(valid)}")
+    setattr(target, attr, _coerce(key, fields[attr].type, value))
+
+
+_TYPES = {"int": int, "float": (int, float), "bool": bool, "str": str}
+
+
+def _coerce(key: str, annotation: str, value: Any) -> Any:
+    """Check ``value`` against the field annotation (``"int"``, ``"int | str"``, ...); ints pass as floats."""
+    allowed = [_TYPES[t.strip()] for t in str(annotation).split("|") if t.strip() in _TYPES]
+    ok = any(isinstance(value, t) and not (isinstance(value, bool) and t is not bool) for t in allowed)
+    if allowed and not ok:
+        raise ConfigError(f"{key} must be {str(annotation).replace(' | ', ' or ')}, got {value!r}")
+    return float(value) if annotation == "float" else value
+
+
+def build_config(
+    env: str,
+    method: str,
+    preset: str = "paper",
+    seed: int = 0,
+    overrides: Mapping[str, Any] | None = None,
+) -> RunConfig:
+    """Defaults (the appendix) <- preset <- ``--set`` overrides; validated."""
+    from domino.envs import env_info
+
+    info = env_info(env)
+    cfg = RunConfig(env=info.id, method=method, preset=preset, seed=seed)
+    for key, value in {**load_preset(preset), **(overrides or {})}.items():
+        _apply(cfg, key, value)
+    # N defaults to the number of confounders of the env (reference-notes §1; appendix E.3 varies it)
+    cfg.model.setdefault("num_contexts", len(_space(info.id).names))
+    validate(cfg)
+    cfg.model = resolved_model(cfg)  # config.yaml holds every model value, not just the overrides
+    return cfg
+
+
+def resolved_model(cfg: RunConfig) -> dict[str, Any]:
+    """Every ModelConfig field of the run (YAML-friendly: tuples as lists, no ``method``)."""
+    from domino.methods import model_config
+
+    full = dataclasses.asdict(model_config(cfg.method, **cfg.model))
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in full.items() if k != "method"}
+
+
+def _space(env_id: str):
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    space = env.unwrapped.space
+    env.close()
+    return space
+
+
+def validate(cfg: RunConfig) -> None:
+    """Raise ConfigError for values that cannot run."""
+    from domino.methods import model_config
+
+    try:
+        model_config(cfg.method, **cfg.model)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc).splitlines()[0]) from exc
+    positive = {
+        "iterations": cfg.iterations, "torch_threads": cfg.torch_threads,
+        "collect.episodes": cfg.collect.episodes, "collect.num_envs": cfg.collect.num_envs,
+        "planner.population": cfg.planner.population, "planner.horizon": cfg.planner.horizon,
+        "planner.iterations": cfg.planner.iterations, "planner.elites": cfg.planner.elites,
+        "planner.particles": cfg.planner.particles, "planner.adapt_window": cfg.planner.adapt_window,
+        "eval.episodes_per_setting": cfg.eval.episodes_per_setting,
+    }
+    for key, value in positive.items():
+        if value < 1:
+            raise ConfigError(f"{key} must be >= 1, got {value}")
+    if cfg.eval.train_episodes < 0:
+        raise ConfigError(f"eval.train_episodes must be >= 0, got {cfg.eval.train_episodes}")
+    if cfg.planner.elites > cfg.planner.population:
+        raise ConfigError(f"planner.elites ({cfg.planner.elites}) must be <= planner.population ({cfg.planner.population})")
+    if not 0.0 <= cfg.planner.alpha < 1.0:
+        raise ConfigError(f"planner.alpha must be in [0, 1), got {cfg.planner.alpha}")
+    choices = {
+        "planner.head_selection": (cfg.planner.head_selection, ("adaptive", "average")),
+        "planner.precision": (cfg.planner.precision, ("fp32", "medium")),
+        "eval.settings": (cfg.eval.settings, ("grid", "corners")),
+        "device": (cfg.device, ("cpu", "cuda")),
+    }
+    for key, (value, valid) in choices.items():
+        if value not in valid:
+            raise ConfigError(f"{key} must be one of {', '.join(valid)}, got {value!r}")
+    for key, value in (("collect.episode_length", cfg.collect.episode_length), ("eval.episode_length", cfg.eval.episode_length)):
+        if not ((isinstance(value, int) and not isinstance(value, bool) and value >= 1) or value in ("env", "reference")):
+            raise ConfigError(f"{key} must be a positive integer, 'env' or 'reference', got {value!r}")
+
+
+# The release's episode lengths (reference-notes §1): 1000 steps, 500 for Hopper/CartPole/Pendulum.
+REFERENCE_EPISODE_LENGTH = {"Hopper": 500, "CartPoleSwingUp": 500, "Pendulum": 500}
+
+
+def episode_length(setting: int | str, env_id: str) -> int:
+    """Resolve ``200`` / ``"env"`` / ``"reference"`` to a number of steps for ``env_id``."""
+    from domino.envs import env_info
+
+    info = env_info(env_id)
+    if setting == "env":
+        return info.max_episode_steps
+    if setting == "reference":
+        family = info.id.removeprefix("domino/").split("-")[0]
+        return REFERENCE_EPISODE_LENGTH.get(family, 1000)
+    return int(setting)
+
+
+def to_dict(cfg: RunConfig) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(data: Mapping[str, Any]) -> RunConfig:
+    """Inverse of ``to_dict`` (for ``config.yaml``); unknown keys are an error."""
+    data = dict(data)
+    try:
+        sections = {
+            "collect": CollectConfig(**data.pop("collect", {})),
+            "planner": PlannerConfig(**data.pop("planner", {})),
+            "eval": EvalConfig(**data.pop("eval", {})),
+        }
+        cfg = RunConfig(**data, **sections)
+    except TypeError as exc:
+        raise ConfigError(f"invalid config: {exc}") from exc
+    validate(cfg)
+    return cfg

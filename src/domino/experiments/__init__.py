@@ -1,0 +1,1 @@
+"""Experiment layer: demo, reports and plots over run directories."""
