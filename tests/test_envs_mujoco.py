@@ -330,3 +330,20 @@ def test_crippled_cheetah_reward_pays_only_the_applied_action() -> None:
     obs, r, *_ = env.step(a)
     assert obs[18] == pytest.approx(0.1 * 5 * 0.25)
     assert r == pytest.approx(obs[0] - 0.125)
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_same_seed_same_trajectory_after_other_episodes(env_id: str) -> None:
+    """A seeded reset fully resets the simulator (mj_resetData: no warm start leaks across episodes)."""
+    env = gym.make(env_id)
+    acts = np.random.default_rng(2).uniform(-1, 1, size=(10, env.action_space.shape[0]))
+
+    def run() -> np.ndarray:
+        obs, _ = env.reset(seed=4)
+        return np.array([obs] + [env.step(a)[0] for a in acts])
+
+    first = run()
+    env.reset(seed=9)
+    for a in acts[::-1]:
+        env.step(a)
+    np.testing.assert_array_equal(run(), first)

@@ -116,6 +116,7 @@ class MujocoConfoundedEnv(ConfoundedEnv):
         return applied
 
     def _reset_state(self) -> np.ndarray:
+        mujoco.mj_resetData(self.model, self.data)  # as Gymnasium: clears warm starts, time, ctrl
         c = self.reset_noise_scale
         qpos = self.init_qpos + self.np_random.uniform(-c, c, size=self.model.nq)
         if self.qvel_noise == "normal":
