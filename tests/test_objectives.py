@@ -1,0 +1,341 @@
+"""Tests for domino.objectives: InfoNCE, the decomposed MI objective, Gaussian NLL, multiple-choice heads."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from domino.objectives import (
+    decomposed_nce_loss,
+    gaussian_nll,
+    info_nce,
+    info_nce_bound,
+    masked_mean,
+    multiple_choice_loss,
+    segment_head_assignment,
+    segment_mean,
+)
+
+
+def _brute_info_nce(q, k, neg, temperature, normalize):
+    """Loop-form InfoNCE in numpy (float64): mean_b -log softmax(logits_b)[0]."""
+    q, k, neg = (np.asarray(x, dtype=np.float64) for x in (q, k, neg))
+    unit = lambda v: v / max(np.linalg.norm(v), 1e-12)  # noqa: E731
+    losses = []
+    for b in range(q.shape[0]):
+        negs = neg[b] if neg.ndim == 3 else neg
+        qb = unit(q[b]) if normalize else q[b]
+        cands = [k[b]] + list(negs)
+        logits = []
+        for c in cands:
+            c = unit(c) if normalize else c
+            logits.append(sum(qb[d] * c[d] for d in range(len(c))) / temperature)
+        m = max(logits)
+        lse = m + math.log(sum(math.exp(z - m) for z in logits))
+        losses.append(lse - logits[0])
+    return float(np.mean(losses))
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+@pytest.mark.parametrize("shared", [False, True])
+@pytest.mark.parametrize("temperature", [0.004, 0.1, 1.0])
+def test_info_nce_matches_brute_force(normalize, shared, temperature):
+    g = torch.Generator().manual_seed(3)
+    B, K, D = 6, 9, 5
+    scale = 0.3 if not normalize and temperature < 0.01 else 1.0
+    q = torch.randn(B, D, generator=g, dtype=torch.float64) * scale
+    k = torch.randn(B, D, generator=g, dtype=torch.float64) * scale
+    neg = torch.randn(*(() if shared else (B,)), K - 1, D, generator=g, dtype=torch.float64) * scale
+    got = info_nce(q, k, neg, temperature, normalize=normalize).item()
+    want = _brute_info_nce(q.numpy(), k.numpy(), neg.numpy(), temperature, normalize)
+    assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+    per = info_nce(q, k, neg, temperature, normalize=normalize, reduction="none")
+    assert per.shape == (B,) and per.mean().item() == pytest.approx(got, rel=1e-12)
+
+
+def test_shared_negatives_equal_expanded():
+    q, k, neg = torch.randn(4, 3), torch.randn(4, 3), torch.randn(7, 3)
+    a = info_nce(q, k, neg, 0.1)
+    b = info_nce(q, k, neg.expand(4, 7, 3), 0.1)
+    assert torch.allclose(a, b)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    B=st.integers(1, 8),
+    K=st.integers(2, 40),
+    D=st.integers(1, 12),
+    temperature=st.floats(0.001, 10.0),
+    normalize=st.booleans(),
+    scale=st.floats(0.01, 30.0),
+    seed=st.integers(0, 2**16),
+)
+def test_info_nce_bound_never_exceeds_log_k(B, K, D, temperature, normalize, scale, seed):
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(B, D, generator=g) * scale
+    k = torch.randn(B, D, generator=g) * scale
+    neg = torch.randn(B, K - 1, D, generator=g) * scale
+    loss = info_nce(q, k, neg, temperature, normalize=normalize)
+    bound = info_nce_bound(loss, K)
+    assert torch.isfinite(loss)
+    assert bound.item() <= math.log(K) + 1e-5
+    # the positive equal to the query itself (and distinct negatives) gives a bound that is still <= log K
+    best = info_nce_bound(info_nce(q, q, neg, temperature, normalize=normalize), K)
+    assert best.item() <= math.log(K) + 1e-5
+
+
+def _train_gaussian_critic(d: int, rho: float, K: int, steps: int, seed: int) -> float:
+    """Fit the critic f(x, y) = xᵀWy + bᵀ(y⊙y) by InfoNCE on correlated Gaussians; return the bound on fresh data."""
+    torch.manual_seed(seed)
+    W = torch.zeros(d, d, requires_grad=True)
+    bvec = torch.zeros(d, requires_grad=True)
+    opt = torch.optim.Adam([W, bvec], lr=0.05)
+    s = math.sqrt(1 - rho**2)
+
+    def draw(n):
+        x = torch.randn(n, d)
+        y = rho * x + s * torch.randn(n, d)
+        return x, y
+
+    def feats(x, y, negs):
+        q = torch.cat([x @ W, bvec.expand(x.shape[0], d)], dim=-1)  # [B, 2d]
+        key = lambda v: torch.cat([v, v * v], dim=-1)  # noqa: E731
+        return q, key(y), key(negs)
+
+    for _ in range(steps):
+        x, y = draw(128)
+        negs = torch.randn(K - 1, d)  # fresh draws from the marginal p(y) = N(0, I)
+        q, kp, kn = feats(x, y, negs)
+        loss = info_nce(q, kp, kn, temperature=1.0, normalize=False)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        bounds = []
+        for _ in range(8):
+            x, y = draw(1024)
+            q, kp, kn = feats(x, y, torch.randn(K - 1, d))
+            bounds.append(info_nce_bound(info_nce(q, kp, kn, 1.0, normalize=False), K).item())
+    return float(np.mean(bounds))
+
+
+def test_info_nce_bound_approaches_true_mi_when_log_k_is_large():
+    d, K = 2, 512
+    rho = math.sqrt(1 - math.exp(-1.5))  # true MI = -½ d log(1-ρ²) = 1.5 nats, log K = 6.24
+    true_mi = -0.5 * d * math.log(1 - rho**2)
+    assert true_mi == pytest.approx(1.5)
+    bound = _train_gaussian_critic(d, rho, K, steps=300, seed=0)
+    assert bound <= true_mi + 0.05  # a lower bound (up to sampling noise)
+    assert abs(bound - true_mi) / true_mi < 0.15
+
+
+def test_info_nce_bound_saturates_at_log_k():
+    d, K = 10, 8
+    rho = math.sqrt(1 - math.exp(-2.0))  # true MI = 10 nats >> log 8 = 2.08 (appendix Lemma 1)
+    assert -0.5 * d * math.log(1 - rho**2) == pytest.approx(10.0)
+    bound = _train_gaussian_critic(d, rho, K, steps=300, seed=1)
+    assert bound <= math.log(K) + 1e-6
+    assert bound >= 0.9 * math.log(K)
+
+
+def test_info_nce_validates_input():
+    q = torch.randn(3, 4)
+    with pytest.raises(ValueError, match="temperature"):
+        info_nce(q, q, torch.randn(3, 2, 4), 0.0)
+    with pytest.raises(ValueError, match="negatives"):
+        info_nce(q, q, torch.randn(3, 2, 5), 0.1)
+    with pytest.raises(ValueError, match="reduction"):
+        info_nce(q, q, torch.randn(3, 2, 4), 0.1, reduction="sum")
+    with pytest.raises(ValueError, match="K >= 2"):
+        info_nce_bound(torch.tensor(0.0), 1)
+
+
+# ---------------------------------------------------------------- decomposed objective
+
+
+def _brute_decomposed(q, p, neg, tau_traj, tau_cross, normalize=True, cross_positive=None):
+    """-L_NCE from separate info_nce calls (independent of the batched implementation)."""
+    n = q.shape[0]
+    K = neg.shape[2] + 1
+    cp = p if cross_positive is None else cross_positive
+    traj = sum(math.log(K) - info_nce(q[i], p[i], neg[i], tau_traj, normalize) for i in range(n))
+    cross = sum(
+        math.log(K) - info_nce(q[i], cp[j], neg[j], tau_cross, normalize) for i in range(n) for j in range(n) if i != j
+    )
+    return -(traj - cross)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("normalize", [True, False])
+def test_decomposed_equals_sum_of_info_nce_terms(n, normalize):
+    g = torch.Generator().manual_seed(n)
+    B, K, D = 5, 7, 4
+    q, p = torch.randn(n, B, D, generator=g), torch.randn(n, B, D, generator=g)
+    neg = torch.randn(n, B, K - 1, D, generator=g)
+    tau_traj, tau_cross = (0.004, 0.1) if normalize else (1.0, 2.0)
+    loss, terms = decomposed_nce_loss(q, p, neg, tau_traj, tau_cross, normalize=normalize)
+    want = _brute_decomposed(q, p, neg, tau_traj, tau_cross, normalize)
+    assert loss.item() == pytest.approx(float(want), rel=1e-5, abs=1e-4)
+    assert terms["mi_traj"].shape == (n,) and terms["mi_cross"].shape == (n, n)
+    assert torch.all(torch.diagonal(terms["mi_cross"]) == 0)
+    assert terms["l_nce"].item() == pytest.approx(-loss.item(), rel=1e-6)
+    assert terms["mi_traj_sum"].item() - terms["mi_cross_sum"].item() == pytest.approx(-loss.item(), rel=1e-5, abs=1e-4)
+    # cross_positive variant
+    cp = torch.randn(n, B, D, generator=g)
+    loss2, _ = decomposed_nce_loss(q, p, neg, tau_traj, tau_cross, normalize=normalize, cross_positive=cp)
+    want2 = _brute_decomposed(q, p, neg, tau_traj, tau_cross, normalize, cross_positive=cp)
+    assert loss2.item() == pytest.approx(float(want2), rel=1e-5, abs=1e-4)
+    # shared negatives [N, K-1, D] equal the expanded per-sample form
+    shared = neg[:, 0]
+    a, _ = decomposed_nce_loss(q, p, shared, tau_traj, tau_cross, normalize=normalize)
+    b, _ = decomposed_nce_loss(q, p, shared[:, None].expand(n, B, K - 1, D), tau_traj, tau_cross, normalize=normalize)
+    assert torch.allclose(a, b)
+
+
+def test_decomposed_with_one_context_is_mino():
+    g = torch.Generator().manual_seed(0)
+    q, p, neg = torch.randn(1, 8, 10, generator=g), torch.randn(1, 8, 10, generator=g), torch.randn(1, 8, 15, 10, generator=g)
+    loss, terms = decomposed_nce_loss(q, p, neg, tau_traj=0.004)
+    mino = info_nce(q[0], p[0], neg[0], 0.004)
+    assert loss.item() == pytest.approx(mino.item() - math.log(16), rel=1e-6)
+    assert terms["mi_cross_sum"].item() == 0.0
+    assert terms["mi_traj"][0].item() == pytest.approx(info_nce_bound(mino, 16).item(), rel=1e-6)
+
+
+def test_one_gradient_step_raises_traj_terms_and_lowers_cross_terms():
+    # heads' keys live in orthogonal subspaces, so each query's traj and cross gradients are orthogonal
+    # (normalize=False); then one small step on the loss must move every term in its own direction.
+    torch.manual_seed(0)
+    n, B, K, sub = 2, 16, 8, 3
+    D = n * sub
+
+    def embed(x, head):  # [..., sub] -> [..., D] in head's own coordinates
+        out = torch.zeros(*x.shape[:-1], D)
+        out[..., head * sub : (head + 1) * sub] = x
+        return out
+
+    env_code = torch.randn(B, sub)
+    p = torch.stack([embed(env_code + 0.3 * torch.randn(B, sub), h) for h in range(n)])  # [N, B, D]
+    neg = torch.stack([embed(torch.randn(B, K - 1, sub), h) for h in range(n)])  # [N, B, K-1, D]
+    q = (0.3 * torch.randn(n, B, D)).requires_grad_(True)
+    loss, before = decomposed_nce_loss(q, p, neg, tau_traj=1.0, tau_cross=1.0, normalize=False)
+    loss.backward()
+    with torch.no_grad():
+        q2 = q - 0.05 * q.grad
+    loss2, after = decomposed_nce_loss(q2, p, neg, tau_traj=1.0, tau_cross=1.0, normalize=False)
+    assert torch.all(after["mi_traj"] > before["mi_traj"])
+    off = ~torch.eye(n, dtype=torch.bool)
+    assert torch.all(after["mi_cross"][off] < before["mi_cross"][off])
+    assert loss2 < loss
+
+    # and with the default (normalised, τ = 0.004 / 0.1) objective a small step still lowers the loss
+    qn = torch.randn(3, B, 10, requires_grad=True)
+    pn, nn_ = torch.randn(3, B, 10), torch.randn(3, B, K - 1, 10)
+    l0, t0 = decomposed_nce_loss(qn, pn, nn_)
+    l0.backward()
+    with torch.no_grad():
+        l1, t1 = decomposed_nce_loss(qn - 1e-3 * qn.grad, pn, nn_)
+    assert l1 < l0 and t1["l_nce"] > t0["l_nce"]
+
+
+def test_decomposed_keys_get_no_gradient_when_detached_and_shapes_checked():
+    q = torch.randn(2, 4, 3, requires_grad=True)
+    p = torch.randn(2, 4, 3, requires_grad=True)
+    neg = torch.randn(2, 4, 5, 3, requires_grad=True)
+    loss, _ = decomposed_nce_loss(q, p.detach(), neg.detach())
+    loss.backward()
+    assert q.grad is not None and q.grad.abs().sum() > 0 and p.grad is None and neg.grad is None
+    with pytest.raises(ValueError, match="negatives"):
+        decomposed_nce_loss(q, p, torch.randn(2, 3, 5, 3))
+    with pytest.raises(ValueError, match="tau_cross"):
+        decomposed_nce_loss(q, p, neg, tau_cross=-1.0)
+
+
+# ---------------------------------------------------------------- likelihood
+
+
+def test_gaussian_nll_matches_torch_normal_and_respects_mask():
+    g = torch.Generator().manual_seed(0)
+    mean, logvar, target = (torch.randn(4, 5, 3, generator=g, dtype=torch.float64) for _ in range(3))
+    got = gaussian_nll(mean, logvar, target)
+    want = -torch.distributions.Normal(mean, torch.exp(0.5 * logvar)).log_prob(target).mean(-1)
+    assert got.shape == (4, 5)
+    assert torch.allclose(got, want, atol=1e-12)
+    mask = (torch.rand(4, 5, generator=g) > 0.4).double()
+    target_bad = target.clone()
+    target_bad[mask == 0] = float("nan")  # padded steps may hold garbage
+    masked = gaussian_nll(mean, logvar, target_bad, mask)
+    assert torch.all(torch.isfinite(masked))
+    assert torch.allclose(masked, want * mask, atol=1e-12)
+    assert masked_mean(masked, mask).item() == pytest.approx((want * mask).sum().item() / mask.sum().item())
+    with pytest.raises(ValueError, match="shapes"):
+        gaussian_nll(mean, logvar[..., :2], target)
+
+
+def test_masked_mean_along_dim():
+    v = torch.tensor([[1.0, 2.0, 100.0], [3.0, 5.0, 7.0]])
+    m = torch.tensor([[1.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
+    assert torch.allclose(masked_mean(v, m, dim=1), torch.tensor([1.5, 5.0]))
+    assert masked_mean(v, torch.zeros_like(m)).item() == 0.0
+
+
+# ---------------------------------------------------------------- multiple-choice heads
+
+
+def test_segment_head_assignment_is_argmin():
+    losses = torch.rand(50, 3, generator=torch.Generator().manual_seed(0))
+    got = segment_head_assignment(losses)
+    want = [min(range(3), key=lambda h: losses[s, h].item()) for s in range(50)]
+    assert got.dtype == torch.long and got.tolist() == want
+
+
+def test_segment_mean_matches_loop():
+    g = torch.Generator().manual_seed(1)
+    losses = torch.rand(40, 3, generator=g)
+    seg = torch.randint(0, 6, (40,), generator=g)
+    got = segment_mean(losses, seg, 7)
+    for s in range(7):
+        rows = losses[seg == s]
+        want = rows.mean(0) if len(rows) else torch.zeros(3)
+        assert torch.allclose(got[s], want)
+
+
+def _heads_model(H=3, D=4):
+    torch.manual_seed(0)
+    w = torch.randn(H, D, requires_grad=True)  # one weight row per head
+    x = torch.randn(6, D)
+    y = torch.randn(6)
+    per_head = ((x @ w.T) - y[:, None]) ** 2  # [B, H]
+    return w, per_head
+
+
+def test_multiple_choice_warmup_trains_every_head():
+    w, per_head = _heads_model()
+    loss = multiple_choice_loss(per_head, None)
+    assert loss.item() == pytest.approx(per_head.mean().item())
+    loss.backward()
+    assert torch.all(w.grad.abs().sum(1) > 0)
+
+
+def test_multiple_choice_only_assigned_head_gets_gradient():
+    w, per_head = _heads_model()
+    assignment = torch.tensor([2, 0, 2, 2, 0, 2])
+    loss = multiple_choice_loss(per_head, assignment)
+    assert loss.item() == pytest.approx(per_head[torch.arange(6), assignment].mean().item())
+    loss.backward()
+    assert torch.all(w.grad[1] == 0)  # head 1 is assigned to no sample
+    assert w.grad[0].abs().sum() > 0 and w.grad[2].abs().sum() > 0
+    # per sample: only that sample's head
+    w2, per_head2 = _heads_model()
+    multiple_choice_loss(per_head2[:1], torch.tensor([1])).backward()
+    assert torch.all(w2.grad[[0, 2]] == 0) and w2.grad[1].abs().sum() > 0
+    # weights (e.g. a validity mask) drop samples
+    weighted = multiple_choice_loss(per_head.detach(), assignment, weight=torch.tensor([1.0, 0, 0, 0, 0, 1.0]))
+    assert weighted.item() == pytest.approx((per_head[0, 2] + per_head[5, 2]).item() / 2)
+    with pytest.raises(ValueError, match="assignment heads"):
+        multiple_choice_loss(per_head.detach(), torch.tensor([3, 0, 0, 0, 0, 0]))
