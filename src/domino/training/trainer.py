@@ -1,0 +1,339 @@
+"""Model training of Algorithm 1: encoder by ∇(L_NCE + L_pred), prediction network by ∇L_pred."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Callable, Iterator
+
+import numpy as np
+import torch
+
+from domino.data.processing import model_target
+from domino.data.store import TrajectoryStore
+from domino.data.windows import ContrastiveSampler, WindowBatch, WindowSampler
+from domino.envs.registry import ModelSpec
+from domino.methods import ModelConfig
+from domino.models.world_model import WorldModel
+from domino.objectives import (
+    decomposed_nce_loss,
+    gaussian_nll,
+    info_nce,
+    info_nce_bound,
+    multiple_choice_loss,
+    segment_head_assignment,
+    segment_mean,
+)
+from domino.utils import atomic_torch_save
+
+_EVAL_CHUNK = 4096  # windows per forward pass when scoring the whole store
+
+
+class Trainer:
+    """Owns a WorldModel, its Adam optimiser and its sampling RNG; ``train`` runs one iteration's epochs."""
+
+    def __init__(
+        self,
+        config: ModelConfig,
+        obs_dim: int,
+        act_dim: int,
+        model_spec: ModelSpec,
+        seed: int = 0,
+        device: str = "cpu",
+    ) -> None:
+        config.validate()
+        self.config = config
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.model_spec = model_spec
+        self.seed = seed
+        self.device = torch.device(device)
+        gen = torch.Generator().manual_seed(seed)  # init never touches the global RNG
+        self.world_model = WorldModel(config, obs_dim, act_dim, model_spec, generator=gen).to(self.device)
+        params = [p for p in self.world_model.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(params, lr=config.lr)
+        self.rng = np.random.default_rng(seed)  # every sampling draw of training comes from here
+        self.train_calls = 0  # the first call is the multiple-choice warm-up
+        self.epochs_done = 0
+        self.steps_done = 0
+
+    # ---- data helpers ------------------------------------------------------------------------
+    @staticmethod
+    def _offsets(store: TrajectoryStore) -> tuple[np.ndarray, np.ndarray]:
+        """(lengths [n_ep], window offsets [n_ep + 1]) of the store's flattened (episode, t) windows."""
+        lengths = np.array([ep.act.shape[0] for ep in store.episodes], dtype=np.int64)
+        return lengths, np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+
+    def _all_windows(self, store: TrajectoryStore, future: int = 1) -> Iterator[WindowBatch]:
+        """Every (episode, t) window of the store in order, in chunks (deterministic)."""
+        sampler = WindowSampler(store, self.config.history, future, np.random.default_rng(0), self.device)
+        lengths, _ = self._offsets(store)
+        episode = np.repeat(np.arange(len(lengths)), lengths)
+        t = np.concatenate([np.arange(n) for n in lengths]) if len(lengths) else np.zeros(0, np.int64)
+        for i in range(0, len(t), _EVAL_CHUNK):
+            yield sampler.gather(episode[i : i + _EVAL_CHUNK], t[i : i + _EVAL_CHUNK])
+
+    @torch.no_grad()
+    def _fit_normalizers(self, store: TrajectoryStore) -> None:
+        obs = torch.from_numpy(np.concatenate([ep.obs[:-1] for ep in store.episodes])).to(self.device)
+        nxt = torch.from_numpy(np.concatenate([ep.obs[1:] for ep in store.episodes])).to(self.device)
+        act = torch.from_numpy(np.concatenate([ep.act for ep in store.episodes])).to(self.device)
+        self.world_model.fit_normalizers(obs, act, nxt, nxt - obs)
+
+    def _bootstrap(self, num_windows: int) -> torch.Tensor:
+        """[E, W] bootstrap counts: member e's multiset of windows is a resample with replacement (PETS)."""
+        E = self.config.ensemble_size
+        if not self.config.bootstrap:
+            return torch.ones(E, num_windows, device=self.device)
+        draws = self.rng.integers(0, num_windows, size=(E, num_windows))
+        flat = (draws + np.arange(E)[:, None] * num_windows).ravel()
+        counts = np.bincount(flat, minlength=E * num_windows).reshape(E, num_windows)
+        return torch.from_numpy(counts.astype(np.float32)).to(self.device)
+
+    # ---- per-head scoring ---------------------------------------------------------------------
+    @torch.no_grad()
+    def _per_head_scores(self, store: TrajectoryStore, kind: str) -> torch.Tensor:
+        """[W, H] per window (in store order): ``nll`` (normalised Gaussian NLL, mean over members) or
+        ``mse`` (raw squared error of the members' mean prediction, mean over dims)."""
+        wm, spec = self.world_model, self.model_spec
+        out = []
+        for b in self._all_windows(store):
+            ctx = wm.encode(b.history)  # [B, C]
+            obs, act, nxt = (x[:, :1].unsqueeze(0).expand(wm.ensemble_size, -1, -1, -1) for x in (b.obs, b.act, b.next_obs))
+            mean_n, logvar = wm.forward_normalised(obs, act, ctx, None)  # [E, B, 1, H, o]
+            if kind == "nll":
+                target = wm.target_norm(model_target(b.obs[:, :1], b.next_obs[:, :1], spec))  # [B, 1, o]
+                score = gaussian_nll(mean_n, logvar, target[None, :, :, None].expand_as(mean_n)).mean(0)[:, 0]
+            else:
+                from domino.data.processing import next_obs_from_target
+
+                target = wm.target_norm.inverse(mean_n.mean(0))  # [B, 1, H, o]
+                pred = next_obs_from_target(b.obs[:, :1, None].expand_as(target), target, spec)
+                score = (pred - b.next_obs[:, :1, None]).square().mean(-1)[:, 0]  # [B, H]
+            out.append(score)
+        return torch.cat(out)
+
+    @torch.no_grad()
+    def _head_of_window(self, store: TrajectoryStore) -> torch.Tensor:
+        """[W] long: the head assigned to each window's 10-step segment (T-MCL multiple choice)."""
+        lengths, offsets = self._offsets(store)
+        scores = self._per_head_scores(store, "nll")  # [W, H]
+        L = self.config.segment_length
+        seg_per_ep = (lengths + L - 1) // L
+        seg_offset = np.concatenate([[0], np.cumsum(seg_per_ep)]).astype(np.int64)
+        episode = np.repeat(np.arange(len(lengths)), lengths)
+        t = np.arange(offsets[-1]) - offsets[episode]
+        seg = torch.from_numpy(seg_offset[episode] + t // L).to(self.device)
+        assignment = segment_head_assignment(segment_mean(scores, seg, int(seg_offset[-1])))  # [S]
+        return assignment[seg]
+
+    # ---- training -----------------------------------------------------------------------------
+    def train(
+        self,
+        store: TrajectoryStore,
+        epochs: int | None = None,
+        progress: Callable[[int, dict], None] | None = None,
+    ) -> list[dict[str, float]]:
+        """Fit normalisers on ``store`` and train encoder + model; returns the per-epoch mean of every loss term."""
+        cfg, wm = self.config, self.world_model
+        if len(store) == 0:
+            raise ValueError("cannot train on an empty trajectory store")
+        epochs = cfg.epochs if epochs is None else epochs
+        self._fit_normalizers(store)
+        lengths, offsets = self._offsets(store)
+        sampler = WindowSampler(store, cfg.history, cfg.future, self.rng, self.device)
+        contrastive = None
+        if cfg.nce != "none" and len(store.env_keys()) >= 2:
+            contrastive = ContrastiveSampler(store, cfg.history, cfg.num_negatives, self.rng, self.device)
+        boot = self._bootstrap(int(offsets[-1]))  # [E, W]
+        offsets_t = torch.from_numpy(offsets).to(self.device)
+        lengths_t = torch.from_numpy(lengths).to(self.device)
+        warmup = self.train_calls == 0
+        history: list[dict[str, float]] = []
+        wm.train()
+        for _ in range(epochs):
+            head_of_window = None
+            if cfg.num_heads > 1 and not warmup:
+                head_of_window = self._head_of_window(store)  # [W]
+            sums: dict[str, torch.Tensor] = {}
+            n_batches = 0
+            for batch in sampler.epoch(cfg.batch_size):
+                if cfg.max_batches_per_epoch and n_batches >= cfg.max_batches_per_epoch:
+                    break
+                # window index of every future step (t + j, clipped at the episode end) -> [B, Hf]
+                j = batch.t[:, None] + torch.arange(cfg.future, device=self.device)
+                j = torch.minimum(j, lengths_t[batch.episode][:, None] - 1)
+                step_index = offsets_t[batch.episode][:, None] + j  # [B, Hf]
+                window_index = offsets_t[batch.episode] + batch.t  # [B]
+                heads = None if head_of_window is None else head_of_window[step_index]
+                terms = self._step(batch, boot[:, window_index], heads, contrastive)
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n_batches += 1
+            self.epochs_done += 1
+            means = {k: float(v) / max(n_batches, 1) for k, v in sums.items()}
+            for k, v in means.items():
+                if not math.isfinite(v):
+                    raise FloatingPointError(
+                        f"{k} is {v} at epoch {len(history) + 1} of training call {self.train_calls + 1} "
+                        f"(method {cfg.method}, lr {cfg.lr}); lower model.lr or check the data for inf/nan"
+                    )
+            history.append(means)
+            if progress is not None:
+                progress(len(history) - 1, means)
+        self.train_calls += 1
+        wm.eval()
+        return history
+
+    def _step(
+        self,
+        batch: WindowBatch,
+        boot: torch.Tensor,  # [E, B] bootstrap counts of the batch's windows
+        heads: torch.Tensor | None,  # [B, Hf] assigned head per future step; None = warm-up (all heads)
+        contrastive: ContrastiveSampler | None,
+    ) -> dict[str, torch.Tensor]:
+        """One Adam step on L_pred (+ backward) + weight decay + log-variance bound + L_NCE."""
+        cfg, wm, spec = self.config, self.world_model, self.model_spec
+        E, H = cfg.ensemble_size, cfg.num_heads
+        B, Hf = batch.obs.shape[:2]
+        terms: dict[str, torch.Tensor] = {}
+        query = wm.encode_heads(batch.history) if wm.encoder is not None else None  # [B, Nh, Dh]
+        ctx = None if query is None else query.flatten(-2)  # [B, C]
+        weight = boot[:, :, None] * batch.future_mask[None]  # [E, B, Hf]
+        row_w = (weight / weight.sum((1, 2), keepdim=True).clamp_min(1e-12)).reshape(-1)  # each member sums to 1
+
+        def expand(x: torch.Tensor) -> torch.Tensor:
+            return x.unsqueeze(0).expand(E, -1, -1, -1)  # [B, Hf, d] -> [E, B, Hf, d]
+
+        obs, act, nxt = expand(batch.obs), expand(batch.act), expand(batch.next_obs)
+        target = wm.target_norm(model_target(batch.obs, batch.next_obs, spec))  # [B, Hf, o]
+        mean, logvar = wm.forward_normalised(obs, act, ctx, None)  # [E, B, Hf, H, o]
+        nll = gaussian_nll(mean, logvar, expand(target).unsqueeze(-2).expand_as(mean))  # [E, B, Hf, H]
+        assign = None if heads is None or H == 1 else heads.unsqueeze(0).expand(E, -1, -1).reshape(-1)
+        # multiple_choice_loss is the weighted mean over rows; rows of member e weigh 1/E in total -> mean over members
+        loss_pred = multiple_choice_loss(nll.reshape(-1, H), assign, row_w)
+        total = E * loss_pred  # PETS: members' losses are summed
+        terms["loss_pred"] = loss_pred.detach()
+        wd = wm.forward_model.weight_decay_loss(cfg.weight_decay)
+        bound = wm.forward_model.logvar_bound_loss()
+        if wm.backward_model is not None:
+            b_target = wm.back_target_norm(model_target(batch.next_obs, batch.obs, spec))  # [B, Hf, o]
+            b_mean, b_logvar = wm.backward_normalised(nxt, act, ctx)  # [E, B, Hf, o]
+            b_nll = gaussian_nll(b_mean, b_logvar, expand(b_target))  # [E, B, Hf]
+            loss_back = multiple_choice_loss(b_nll.reshape(-1, 1), None, row_w)
+            total = total + cfg.backward_weight * E * loss_back
+            terms["loss_backward"] = loss_back.detach()
+            wd = wd + wm.backward_model.weight_decay_loss(cfg.weight_decay)
+            bound = bound + wm.backward_model.logvar_bound_loss()
+        total = total + wd + cfg.logvar_bound_coef * bound
+        terms["loss_weight_decay"] = wd.detach()
+        terms["loss_logvar_bound"] = bound.detach()
+        if contrastive is not None and query is not None:
+            cb = contrastive.sample_for(batch.episode.cpu().numpy(), batch.t.cpu().numpy())
+            with torch.no_grad():
+                pos = wm.encode_heads(cb.positive, key=True)  # [B, Nh, Dh]
+                neg = wm.encode_heads(cb.negatives, key=True)  # [B, K-1, Nh, Dh]
+            K = neg.shape[1] + 1
+            if cfg.nce == "decomposed":
+                loss_nce, nce_terms = decomposed_nce_loss(
+                    query.transpose(0, 1), pos.transpose(0, 1), neg.permute(2, 0, 1, 3), cfg.tau_traj, cfg.tau_cross
+                )
+                terms["nce_bound_traj"] = nce_terms["mi_traj_sum"].detach()
+                terms["nce_cross"] = nce_terms["mi_cross_sum"].detach()
+            else:  # infonce on the one entangled context
+                ce = info_nce(query[:, 0], pos[:, 0], neg[:, :, 0], cfg.tau_traj)
+                loss_nce = ce - math.log(K)  # = -I_NCE, like the decomposed loss with N = 1
+                terms["nce_bound_traj"] = info_nce_bound(ce.detach(), K)
+            total = total + cfg.nce_weight * loss_nce
+            terms["loss_nce"] = loss_nce.detach()
+        terms["loss_total"] = total.detach()
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(
+                [p for g in self.optimizer.param_groups for p in g["params"]], cfg.grad_clip
+            )
+        self.optimizer.step()
+        wm.momentum_update()
+        self.steps_done += 1
+        return terms
+
+    # ---- evaluation ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def one_step_error(self, store: TrajectoryStore, head_window: int = 10) -> float:
+        """Mean squared one-step error of the members' mean prediction, raw obs space, mean over dims and steps.
+
+        Context: the encoder on the real history before t. Head: adaptive (appendix D.4), causal: at step t
+        of an episode the head with the lowest summed squared error over that episode's previous
+        ``head_window`` transitions (head 0 at t = 0), exactly as the planner picks it.
+        """
+        if len(store) == 0:
+            raise ValueError("cannot score an empty trajectory store")
+        wm = self.world_model
+        was_training = wm.training
+        wm.eval()
+        err = self._per_head_scores(store, "mse").double()  # [W, H]
+        wm.train(was_training)
+        if err.shape[1] == 1:
+            return float(err.mean())
+        lengths, offsets = self._offsets(store)
+        csum = torch.cat([err.new_zeros(1, err.shape[1]), err.cumsum(0)])  # [W + 1, H]
+        idx = np.arange(offsets[-1])
+        start = offsets[np.repeat(np.arange(len(lengths)), lengths)]
+        lo = torch.from_numpy(np.maximum(start, idx - head_window)).to(err.device)
+        idx_t = torch.from_numpy(idx).to(err.device)
+        past = csum[idx_t] - csum[lo]  # [W, H] summed error of the previous window of this episode
+        head = past.argmin(1)  # ties (t = 0: all zero) -> head 0
+        return float(err.gather(1, head[:, None]).mean())
+
+    @torch.no_grad()
+    def contexts(self, store: TrajectoryStore) -> tuple[torch.Tensor, torch.Tensor]:
+        """(context [W, C], env_index [W]) of every window of the store, in store order."""
+        ctx, env = [], []
+        for b in self._all_windows(store):
+            ctx.append(self.world_model.encode(b.history))
+            env.append(b.env_index)
+        return torch.cat(ctx), torch.cat(env)
+
+    # ---- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Weights (incl. momentum encoder and normalisers), optimiser, counters, sampling RNG and config."""
+        return {
+            "config": dataclasses.asdict(self.config),
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "model_spec": dataclasses.asdict(self.model_spec),
+            "seed": self.seed,
+            "world_model": self.world_model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "counters": {"train_calls": self.train_calls, "epochs_done": self.epochs_done, "steps_done": self.steps_done},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what ``state_dict`` returned (config and dims must match this trainer's)."""
+        if state["config"] != dataclasses.asdict(self.config):
+            raise ValueError("checkpoint config differs from this trainer's config; build the trainer with Trainer.load")
+        if (state["obs_dim"], state["act_dim"]) != (self.obs_dim, self.act_dim):
+            raise ValueError(
+                f"checkpoint dims (obs {state['obs_dim']}, act {state['act_dim']}) differ from ({self.obs_dim}, {self.act_dim})"
+            )
+        self.world_model.load_state_dict(state["world_model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.rng.bit_generator.state = state["rng"]
+        c = state["counters"]
+        self.train_calls, self.epochs_done, self.steps_done = c["train_calls"], c["epochs_done"], c["steps_done"]
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write ``state_dict`` atomically (never a half-written file)."""
+        atomic_torch_save(self.state_dict(), path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str = "cpu") -> "Trainer":
+        """A Trainer rebuilt from a ``save`` file (config, dims and spec come from the file)."""
+        state = torch.load(path, map_location=device, weights_only=False)
+        config = ModelConfig(**state["config"]).validate()
+        spec = ModelSpec(**{k: tuple(v) for k, v in state["model_spec"].items()})
+        trainer = cls(config, state["obs_dim"], state["act_dim"], spec, seed=state["seed"], device=device)
+        trainer.load_state_dict(state)
+        return trainer
