@@ -108,9 +108,15 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
         if not sep or not key or any(not part for part in key.split(".")):
             raise ConfigError(f"malformed --set {item!r}; expected KEY=VALUE, e.g. planner.horizon=20")
         try:
-            out[key] = yaml.safe_load(raw) if raw.strip() else ""
+            value = yaml.safe_load(raw) if raw.strip() else ""
         except yaml.YAMLError as exc:
             raise ConfigError(f"malformed value in --set {item!r}: {exc}".splitlines()[0]) from exc
+        if isinstance(value, str):  # YAML 1.1 reads "3e-4" as a string; people mean the number
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        out[key] = value
     return out
 
 

@@ -1,0 +1,74 @@
+"""Run config: presets, dotted overrides, validation, YAML round trip."""
+
+import dataclasses
+
+import pytest
+import yaml
+
+from domino import config as C
+
+
+def test_paper_preset_is_the_appendix():
+    cfg = C.build_config("pendulum-m-l", "domino", "paper")
+    # appendix D.1 / D.3 / D.4 values
+    assert (cfg.iterations, cfg.collect.episodes, cfg.collect.episode_length) == (10, 10, 200)
+    assert (cfg.planner.population, cfg.planner.horizon) == (200, 30)
+    m = cfg.model
+    assert (m["lr"], m["batch_size"], m["epochs"], m["num_heads"], m["context_dim"]) == (1e-4, 256, 50, 3, 10)
+    assert (m["history"], m["future"], m["tau_traj"], m["tau_cross"]) == (10, 5, 0.004, 0.1)
+    assert (m["hidden_size"], m["num_layers"]) == (200, 4)
+    # N defaults to the number of confounders of the env
+    assert m["num_contexts"] == 2
+    assert C.build_config("crippledant-m-d", "domino", "paper").model["num_contexts"] == 3
+
+
+def test_reference_code_preset_differs_where_the_release_does():
+    ref = C.build_config("hopper-m-d", "tmcl", "reference-code")
+    assert ref.model["lr"] == 1e-3 and ref.collect.episodes == 20
+    assert C.episode_length(ref.collect.episode_length, ref.env) == 500
+    assert C.episode_length(ref.collect.episode_length, "halfcheetah-m-d") == 1000
+    assert (ref.planner.particles, ref.model["ensemble_size"]) == (20, 5)
+
+
+@pytest.mark.parametrize("preset", C.list_presets())
+def test_every_preset_builds_for_every_method(preset):
+    for method in ("vanilla", "cadm", "tmcl", "mino", "domino"):
+        cfg = C.build_config("pendulum-m-l", method, preset)
+        assert cfg.preset == preset and C.preset_description(preset)
+
+
+def test_overrides_keep_types_and_reject_bad_keys():
+    over = C.parse_overrides(["planner.horizon=7", "model.lr=3e-4", "eval.settings=grid", "collect.episode_length=env"])
+    cfg = C.build_config("pendulum-m-l", "domino", "smoke", 0, over)
+    assert cfg.planner.horizon == 7 and cfg.model["lr"] == 3e-4 and cfg.eval.settings == "grid"
+    assert C.episode_length(cfg.collect.episode_length, cfg.env) == 200
+    bad = {
+        "planner.nope=1": "valid planner keys",
+        "planner.horizon=1.5": "planner.horizon must be int",
+        "planner.precision=fp16": "fp32, medium",
+        "model.nope=1": "valid fields",
+        "model.num_contexts=0": "num_contexts",
+        "model.context_dim=0": "context_dim",
+        "nosuch=1": "valid keys",
+        "planner.elites=500": "elites",
+    }
+    for item, needle in bad.items():
+        with pytest.raises(C.ConfigError, match=needle):
+            C.build_config("pendulum-m-l", "domino", "smoke", 0, C.parse_overrides([item]))
+    for item in ("x", "=3", "a..b=1"):
+        with pytest.raises(C.ConfigError, match="malformed"):
+            C.parse_overrides([item])
+    with pytest.raises(C.ConfigError, match="valid presets: .*smoke"):
+        C.build_config("pendulum-m-l", "domino", "nope")
+    with pytest.raises(C.ConfigError, match="valid methods"):
+        C.build_config("pendulum-m-l", "nope", "smoke")
+
+
+def test_yaml_round_trip_is_exact():
+    cfg = C.build_config("halfcheetah-m-d", "mino", "fast", 3, C.parse_overrides(["model.encoder_hidden=[8,8,8]"]))
+    text = yaml.safe_dump(C.to_dict(cfg))
+    back = C.from_dict(yaml.safe_load(text))
+    assert C.to_dict(back) == C.to_dict(cfg)
+    assert dataclasses.asdict(back.planner) == dataclasses.asdict(cfg.planner)
+    with pytest.raises(C.ConfigError):
+        C.from_dict({**C.to_dict(cfg), "surprise": 1})
