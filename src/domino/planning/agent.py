@@ -1,0 +1,318 @@
+"""Model-predictive control with batched CEM: contexts from real history, adaptive heads, TS-∞ particles.
+
+Per control step and per env (all B envs in one batch):
+
+1. the context is computed ONCE from the env's last ``model.history`` real (Δs, a) pairs
+   (``model.encode``) and held fixed during imagination (appendix B.1, D.1);
+2. the prediction head is chosen by adaptive planning (appendix D.4, after T-MCL): the head whose
+   predicted mean has the lowest MSE on the env's last ``adapt_window`` real transitions of this
+   episode, each scored with the context the agent had when it took that action. The MSE is taken
+   in raw observation space per ensemble member and averaged over members. Before an episode has
+   any transition there is nothing to score, so head 0 is used (documented choice; it keeps the
+   head a single index per env, which is what ``predict`` takes);
+3. CEM (``cem.py``) scores each candidate with ``particles`` imagined rollouts, TS-∞ (PETS): the
+   particles are fixed to ensemble members for the whole horizon, ``particles / E`` per member;
+   next = mean + std·ε; the score is the undiscounted sum of the known reward over the horizon,
+   averaged over particles; with a termination fn a particle's rewards after its terminating step
+   do not count (the terminating step's own reward does, as in the env);
+4. the executed action is the first action of the final CEM mean; the plan is kept, shifted by one
+   step, as the next step's warm start.
+
+``adapt_window`` defaults to 10 = H_past: D.4 leaves N to T-MCL's settings, and 10 recent
+transitions is the amount of real data the context itself is computed from.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+import warnings
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from domino.planning.cem import CEMConfig, cem_plan, shift_plan
+from domino.planning.model import History, PlanningModel, check_model
+
+RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+TerminationFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+HEAD_SELECTIONS = ("adaptive", "average")
+PRECISIONS = {"fp32": "highest", "high": "high", "medium": "medium"}
+
+
+@contextlib.contextmanager
+def matmul_precision(precision: str) -> Iterator[None]:
+    """Set ``torch.set_float32_matmul_precision`` for the block ('fp32' | 'high' | 'medium'), then restore it."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
+    old = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision(PRECISIONS[precision])
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(old)
+
+
+def _model_device(model: object) -> torch.device:
+    if isinstance(model, torch.nn.Module):
+        for p in model.parameters():
+            return p.device
+    return torch.device("cpu")
+
+
+def _index_mask(indices: Sequence[int] | np.ndarray | None, n: int) -> np.ndarray:
+    """Boolean mask [n] from None (all), a bool mask [n] or integer indices."""
+    if indices is None:
+        return np.ones(n, dtype=bool)
+    idx = np.asarray(indices)
+    if idx.dtype == bool:
+        if idx.shape != (n,):
+            raise ValueError(f"boolean indices must have shape ({n},), got {idx.shape}")
+        return idx
+    idx = idx.astype(np.int64).reshape(-1)
+    if idx.size and (idx.min() < -n or idx.max() >= n):
+        raise ValueError(f"env indices {idx.tolist()} out of range for {n} envs")
+    mask = np.zeros(n, dtype=bool)
+    mask[idx] = True
+    return mask
+
+
+class MPCAgent:
+    """CEM-MPC over a :class:`PlanningModel` for ``num_envs`` envs stepped together."""
+
+    def __init__(
+        self,
+        model: PlanningModel,
+        reward_fn: RewardFn,
+        termination_fn: TerminationFn | None,
+        cem: CEMConfig,
+        num_envs: int,
+        act_dim: int,
+        particles: int = 20,
+        head_selection: str = "adaptive",
+        adapt_window: int = 10,
+        generator: torch.Generator | None = None,
+        seed: int = 0,
+        precision: str = "fp32",
+        compile: bool = False,
+        device: str | torch.device | None = None,
+        action_low: float = -1.0,
+        action_high: float = 1.0,
+    ) -> None:
+        check_model(model)
+        if head_selection not in HEAD_SELECTIONS:
+            raise ValueError(f"unknown head_selection {head_selection!r}; valid: {', '.join(HEAD_SELECTIONS)}")
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
+        if num_envs < 1 or act_dim < 1:
+            raise ValueError(f"num_envs and act_dim must be >= 1, got {num_envs}, {act_dim}")
+        e = int(model.ensemble_size)
+        if particles < 1 or particles % e:
+            raise ValueError(f"particles ({particles}) must be a positive multiple of ensemble_size ({e})")
+        if adapt_window < 1:
+            raise ValueError(f"adapt_window must be >= 1, got {adapt_window}")
+        self.model, self.reward_fn, self.termination_fn = model, reward_fn, termination_fn
+        self.cem, self.num_envs, self.act_dim = cem, int(num_envs), int(act_dim)
+        self.particles, self.head_selection, self.adapt_window = int(particles), head_selection, int(adapt_window)
+        self.precision, self.low, self.high = precision, float(action_low), float(action_high)
+        self.device = torch.device(device) if device is not None else _model_device(model)
+        self.generator = generator if generator is not None else torch.Generator(self.device).manual_seed(seed)
+        self._step_fn = self._imagine_step
+        self.compiled = False
+        if compile:
+            try:
+                self._step_fn = torch.compile(self._imagine_step, dynamic=False)
+                self.compiled = True
+            except Exception as exc:  # noqa: BLE001 - any compile failure falls back to eager
+                warnings.warn(f"torch.compile unavailable ({type(exc).__name__}: {exc}); planning runs eagerly")
+        self.obs_dim: int | None = None
+        self.plan_ms = 0.0  # wall time of the last act()
+        self.last_heads = np.zeros(self.num_envs, dtype=np.int64)  # −1 = averaged over heads
+        self.last_context: torch.Tensor | None = None  # [B, C]
+        self._ctx_fresh = False
+        self._plan = torch.zeros(self.num_envs, cem.horizon, self.act_dim, device=self.device)  # [B, T, A]
+
+    # -- buffers -----------------------------------------------------------------------------
+    def _ensure(self, obs_dim: int) -> None:
+        if self.obs_dim is not None:
+            if obs_dim != self.obs_dim:
+                raise ValueError(f"observation dim {obs_dim} differs from the first one seen ({self.obs_dim})")
+            return
+        self.obs_dim = obs_dim
+        b, hp, n, a, c = self.num_envs, int(self.model.history), self.adapt_window, self.act_dim, int(self.model.context_size)
+        z = lambda *s: torch.zeros(*s, device=self.device)  # noqa: E731
+        self._h_delta, self._h_act, self._h_mask = z(b, hp, obs_dim), z(b, hp, a), z(b, hp)  # newest last
+        self._r_obs, self._r_act, self._r_next = z(b, n, obs_dim), z(b, n, a), z(b, n, obs_dim)  # newest last
+        self._r_ctx = z(b, n, c)
+        self._r_count = torch.zeros(b, dtype=torch.long, device=self.device)
+
+    def _as_tensor(self, x: np.ndarray, dim: int | None, name: str) -> torch.Tensor:
+        t = torch.as_tensor(np.asarray(x, dtype=np.float32), device=self.device)
+        if t.ndim != 2 or t.shape[0] != self.num_envs or (dim is not None and t.shape[1] != dim):
+            want = f"[{self.num_envs}, {dim if dim is not None else 'o'}]"
+            raise ValueError(f"{name} must have shape {want}, got {tuple(t.shape)}")
+        return t
+
+    def history(self) -> History:
+        """The current history windows [B, Hp, ...] of every env (zero-padded, oldest end)."""
+        return History(delta=self._h_delta, act=self._h_act, mask=self._h_mask)
+
+    # -- API ---------------------------------------------------------------------------------
+    def reset(self, indices: Sequence[int] | np.ndarray | None = None) -> None:
+        """Forget the history, recent transitions and warm-start plan of these envs (None = all)."""
+        m = torch.as_tensor(_index_mask(indices, self.num_envs), device=self.device)
+        with torch.inference_mode():  # the buffers are inference tensors
+            self._plan[m] = 0.0
+            if self.obs_dim is not None:
+                for buf in (self._h_delta, self._h_act, self._h_mask, self._r_obs, self._r_act, self._r_next,
+                            self._r_ctx):
+                    buf[m] = 0.0
+                self._r_count[m] = 0
+        self._ctx_fresh = False
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Plan for every env from observations [B, o]; returns the first planned actions [B, a]."""
+        t0 = time.perf_counter()
+        with torch.inference_mode(), matmul_precision(self.precision):
+            s = self._as_tensor(obs, None, "obs")
+            self._ensure(s.shape[1])
+            ctx = self._encode()  # [B, C]
+            head = self._select_heads()  # [B] or None
+            plan = cem_plan(self._objective(s, ctx, head), self._plan, self.cem, self.generator, self.low, self.high)
+            self._plan = shift_plan(plan)
+            self.last_context, self._ctx_fresh = ctx, True
+            action = plan[:, 0].clamp(self.low, self.high).cpu().numpy()
+        self.plan_ms = 1e3 * (time.perf_counter() - t0)
+        return action
+
+    def observe(self, obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray) -> None:
+        """Append one real transition per env (obs [B, o], act [B, a], next_obs [B, o])."""
+        with torch.inference_mode():
+            s = self._as_tensor(obs, None, "obs")
+            self._ensure(s.shape[1])
+            a = self._as_tensor(act, self.act_dim, "act")
+            s2 = self._as_tensor(next_obs, self.obs_dim, "next_obs")
+            if self._ctx_fresh and self.last_context is not None:
+                ctx = self.last_context  # the context the action was planned with
+            elif self.head_selection == "adaptive" and int(self.model.num_heads) > 1:
+                ctx = self._encode()  # observe() without act(): the context before this transition
+            else:
+                ctx = torch.zeros(self.num_envs, self._r_ctx.shape[-1], device=self.device)  # never read
+            self._ctx_fresh = False
+            push = lambda buf, x: torch.cat([buf[:, 1:], x.unsqueeze(1)], dim=1)  # noqa: E731
+            if self._h_mask.shape[1]:
+                self._h_delta, self._h_act = push(self._h_delta, s2 - s), push(self._h_act, a)
+                self._h_mask = push(self._h_mask, torch.ones(self.num_envs, device=self.device))
+            self._r_obs, self._r_act, self._r_next = push(self._r_obs, s), push(self._r_act, a), push(self._r_next, s2)
+            self._r_ctx = push(self._r_ctx, ctx)
+            self._r_count = (self._r_count + 1).clamp_(max=self.adapt_window)
+
+    def imagined_returns(self, obs: np.ndarray, actions: torch.Tensor) -> torch.Tensor:
+        """Planning scores [B, P] of candidate sequences [B, P, T, A] from obs [B, o] (current contexts/heads)."""
+        with torch.inference_mode(), matmul_precision(self.precision):
+            s = self._as_tensor(obs, None, "obs")
+            self._ensure(s.shape[1])
+            return self._objective(s, self._encode(), self._select_heads())(actions.to(self.device))
+
+    # -- internals ---------------------------------------------------------------------------
+    def _encode(self) -> torch.Tensor:
+        if int(self.model.context_size) == 0:
+            return torch.zeros(self.num_envs, 0, device=self.device)
+        return self.model.encode(self.history())  # [B, C]
+
+    def _select_heads(self) -> torch.Tensor | None:
+        """Per-env head [B] by the lowest recent MSE (adaptive), or None (average over heads)."""
+        b, h = self.num_envs, int(self.model.num_heads)
+        if self.head_selection == "average":
+            self.last_heads = np.full(b, -1, dtype=np.int64)
+            return None
+        heads = torch.zeros(b, dtype=torch.long, device=self.device)
+        if h > 1 and bool((self._r_count > 0).any()):
+            heads = torch.where(self._r_count > 0, self.head_errors().argmin(dim=1), heads)
+        self.last_heads = heads.cpu().numpy()
+        return heads
+
+    def head_errors(self) -> torch.Tensor:
+        """MSE [B, H] of each head's predicted mean over each env's recent real transitions (member-averaged)."""
+        b, h, n, e = self.num_envs, int(self.model.num_heads), self.adapt_window, int(self.model.ensemble_size)
+        o, a, c = self.obs_dim, self.act_dim, self._r_ctx.shape[-1]
+        rows = b * h * n  # one row per (env, head, transition): each with its own context
+        rep = lambda x, d: x[:, None].expand(b, h, n, d).reshape(rows, d)  # noqa: E731
+        s = rep(self._r_obs, o)[None, :, None].expand(e, rows, 1, o)  # [E, BHN, 1, o]
+        act = rep(self._r_act, a)[None, :, None].expand(e, rows, 1, a)
+        head = torch.arange(h, device=self.device)[None, :, None].expand(b, h, n).reshape(rows)
+        mean, _ = self.model.predict(s, act, rep(self._r_ctx, c), head)  # [E, BHN, 1, o]
+        err = (mean[:, :, 0] - rep(self._r_next, o)[None]).pow(2).mean(-1).mean(0).view(b, h, n)  # [B, H, N]
+        valid = torch.arange(n, device=self.device)[None] >= (n - self._r_count)[:, None]  # [B, N] newest last
+        err = torch.where(valid[:, None], err, torch.zeros((), device=self.device))
+        return err.sum(-1) / self._r_count.clamp(min=1)[:, None].to(err.dtype)
+
+    def _imagine_step(
+        self, s: torch.Tensor, a: torch.Tensor, ctx: torch.Tensor, head: torch.Tensor | None, eps: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        mean, std = self.model.predict(s, a, ctx, head)  # [E, B, R, o]
+        nxt = mean + std * eps
+        rew = self.reward_fn(s, a, nxt)  # [E, B, R]
+        done = None if self.termination_fn is None else self.termination_fn(s, a, nxt).bool()
+        return nxt, rew, done
+
+    def _step(self, *args):
+        try:
+            return self._step_fn(*args)
+        except Exception as exc:  # noqa: BLE001 - e.g. no C++ compiler for inductor
+            if not self.compiled:
+                raise
+            warnings.warn(f"compiled planning step failed ({type(exc).__name__}: {exc}); falling back to eager")
+            self._step_fn, self.compiled = self._imagine_step, False
+            return self._step_fn(*args)
+
+    def _objective(
+        self, obs: torch.Tensor, ctx: torch.Tensor, head: torch.Tensor | None
+    ) -> Callable[[torch.Tensor], torch.Tensor]:
+        e, pe = int(self.model.ensemble_size), self.particles // int(self.model.ensemble_size)
+
+        def objective(actions: torch.Tensor) -> torch.Tensor:  # [B, P, T, A] -> [B, P]
+            b, p, t, a = actions.shape
+            r = p * pe  # row j·pe + k = particle k (of this member) of candidate j
+            acts = actions.permute(2, 0, 1, 3).unsqueeze(3).expand(t, b, p, pe, a).reshape(t, b, r, a)
+            s = obs[None, :, None, :].expand(e, b, r, obs.shape[-1])  # [E, B, R, o]
+            ret = torch.zeros(e, b, r, device=obs.device)
+            alive = torch.ones(e, b, r, dtype=torch.bool, device=obs.device)
+            zero = torch.zeros((), device=obs.device)
+            for k in range(t):
+                eps = torch.randn(s.shape, generator=self.generator, device=obs.device)
+                s_next, rew, done = self._step(s, acts[k].unsqueeze(0).expand(e, b, r, a), ctx, head, eps)
+                if done is None:
+                    ret = ret + rew
+                else:
+                    ret = ret + torch.where(alive, rew, zero)
+                    alive = alive & ~done
+                s = s_next
+            return ret.view(e, b, p, pe).mean(dim=(0, 3))  # [B, P]
+
+        return objective
+
+
+class RandomAgent:
+    """Uniform random actions in [−1, 1] with the MPCAgent API (iteration 0 of Algorithm 1)."""
+
+    def __init__(self, act_dim: int, num_envs: int, seed: int = 0) -> None:
+        self.act_dim, self.num_envs = int(act_dim), int(num_envs)
+        self.rng = np.random.default_rng(seed)
+        self.plan_ms = 0.0
+        self.last_heads = np.full(self.num_envs, -1, dtype=np.int64)
+
+    def reset(self, indices: Sequence[int] | np.ndarray | None = None) -> None:
+        """No state to forget."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Uniform actions [B, a]."""
+        obs = np.asarray(obs)
+        if obs.ndim != 2 or obs.shape[0] != self.num_envs:
+            raise ValueError(f"obs must have shape [{self.num_envs}, o], got {obs.shape}")
+        return self.rng.uniform(-1.0, 1.0, size=(self.num_envs, self.act_dim)).astype(np.float32)
+
+    def observe(self, obs: np.ndarray, act: np.ndarray, next_obs: np.ndarray) -> None:
+        """Nothing to remember."""

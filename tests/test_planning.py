@@ -1,0 +1,282 @@
+"""Batched CEM, the MPC agent (oracle swing-up, head selection, particles) and the random agent."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import domino.envs  # noqa: F401  (registers domino/*-v0)
+from domino.envs import get_reward_fn, get_termination_fn
+from domino.envs.classic import pendulum_obs_dynamics
+from domino.planning import (
+    CEMConfig, History, MPCAgent, PlanningModel, RandomAgent, cem_plan, sample_candidates, shift_plan,
+    truncated_standard_normal,
+)
+
+PENDULUM = "domino/Pendulum-m-l-v0"
+
+
+# -- CEM -----------------------------------------------------------------------------------------
+def test_truncated_normal_moments():
+    z = truncated_standard_normal((200_000,), torch.Generator().manual_seed(0))
+    assert float(z.min()) >= -2.0 and float(z.max()) <= 2.0
+    # N(0,1) truncated to [-2, 2]: variance = 1 − 2·2·φ(2)/(Φ(2) − Φ(−2))
+    phi2 = math.exp(-2.0) / math.sqrt(2 * math.pi)
+    mass = math.erf(2 / math.sqrt(2))
+    assert abs(float(z.mean())) < 0.01
+    assert abs(float(z.var()) - (1 - 4 * phi2 / mass)) < 0.01
+
+
+def test_cem_finds_quadratic_optimum_per_env():
+    b, t, a = 4, 6, 3
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(b, t, a, generator=g) * 1.6 - 0.8  # inside the box, one a* per env  [B, T, A]
+    calls = []
+
+    def objective(x):  # [B, P, T, A] -> [B, P]
+        calls.append(x.shape)
+        assert float(x.min()) >= -1.0 and float(x.max()) <= 1.0  # the box is respected
+        return -((x - target[:, None]) ** 2).sum(dim=(2, 3))
+
+    cfg = CEMConfig(population=300, horizon=t, iterations=25, elites=30, alpha=0.1, init_var=0.25)
+    mean = cem_plan(objective, torch.zeros(b, t, a), cfg, torch.Generator().manual_seed(1))
+    assert mean.shape == (b, t, a)
+    assert len(calls) == 25 and all(s == (b, 300, t, a) for s in calls)  # all envs in one batch
+    assert float((mean - target).abs().max()) < 0.03
+
+
+def test_cem_optimum_on_the_bound_stays_in_box():
+    cfg = CEMConfig(population=100, horizon=2, iterations=10, elites=10)
+    mean = cem_plan(lambda x: x.sum(dim=(2, 3)), torch.zeros(2, 2, 1), cfg, torch.Generator().manual_seed(0))
+    assert float(mean.max()) <= 1.0 and float(mean.min()) > 0.9
+
+
+def test_cem_seeded_is_reproducible():
+    cfg = CEMConfig(population=50, horizon=4, iterations=3, elites=5)
+    f = lambda x: -(x**2).sum(dim=(2, 3))  # noqa: E731
+    m1 = cem_plan(f, torch.zeros(2, 4, 2), cfg, torch.Generator().manual_seed(7))
+    m2 = cem_plan(f, torch.zeros(2, 4, 2), cfg, torch.Generator().manual_seed(7))
+    assert torch.equal(m1, m2)
+
+
+def test_sample_variance_cap_keeps_samples_in_box():
+    mean = torch.tensor([[[0.95], [-0.99], [0.0]]])  # [1, 3, 1]
+    x = sample_candidates(mean, torch.full_like(mean, 4.0), 5000, -1.0, 1.0, torch.Generator().manual_seed(0))
+    assert float(x.min()) >= -1.0 and float(x.max()) <= 1.0
+    # std capped at distance/2: the spread near the bound is within ±0.05 of 0.95
+    assert float((x[:, :, 0] - 0.95).abs().max()) <= 0.05 + 1e-6
+
+
+def test_shift_plan():
+    plan = torch.arange(12.0).view(2, 3, 2)
+    out = shift_plan(plan)
+    assert torch.equal(out[:, :2], plan[:, 1:]) and torch.equal(out[:, 2], torch.zeros(2, 2))
+
+
+def test_cem_config_validation():
+    with pytest.raises(ValueError, match="elites"):
+        CEMConfig(population=10, elites=20)
+
+
+# -- models for the agent tests ------------------------------------------------------------------
+class PendulumOracle:
+    """True Pendulum dynamics as a 1-member, 1-head, context-free model with std 0."""
+
+    ensemble_size, num_heads, history, context_size = 1, 1, 0, 0
+
+    def __init__(self, mass: float = 1.0, length: float = 1.0) -> None:
+        self.mass, self.length = mass, length
+
+    def encode(self, history: History) -> torch.Tensor:
+        return torch.zeros(history.delta.shape[0], 0)
+
+    def predict(self, obs, act, context, head):
+        nxt = pendulum_obs_dynamics(obs.double().numpy(), act.double().numpy(), self.mass, self.length)
+        mean = torch.as_tensor(nxt, dtype=obs.dtype)
+        return mean, torch.zeros_like(mean)
+
+
+def run_pendulum(agent, seed: int = 0) -> tuple[float, float]:
+    """(return over 200 steps, return over the last 50 steps) at nominal m = l = 1, starting hanging."""
+    env = gym.make(PENDULUM, fixed={"mass": 1.0, "length": 1.0})
+    obs, _ = env.reset(seed=seed)
+    agent.reset()
+    rewards = []
+    for _ in range(200):
+        a = agent.act(obs[None])
+        nxt, r, term, trunc, _ = env.step(a[0])
+        agent.observe(obs[None], a, nxt[None])
+        rewards.append(r)
+        obs = nxt
+        if term or trunc:
+            break
+    return float(sum(rewards)), float(sum(rewards[-50:]))
+
+
+def test_oracle_mpc_swings_pendulum_up():
+    """From hanging (θ = π) the swing-up costs ≈ −360 over 200 steps (measured: −359..−367 at seeds 0-3,
+    upright after ≈ 60 steps); gym's "solved" −150..−200 is for random starts. Random actions: ≈ −1750."""
+    assert isinstance(PendulumOracle(), PlanningModel)
+    cfg = CEMConfig(population=100, horizon=30, iterations=5, elites=10)
+    agent = MPCAgent(PendulumOracle(), get_reward_fn(PENDULUM), get_termination_fn(PENDULUM), cfg,
+                     num_envs=1, act_dim=1, particles=1, seed=0)
+    ret, last50 = run_pendulum(agent)
+    assert ret > -450.0, ret
+    assert last50 > -5.0, last50  # balanced upright at the end: |θ| ≲ 0.3 on average
+    assert agent.last_heads.tolist() == [0] and agent.plan_ms > 0
+    rand, _ = run_pendulum(RandomAgent(act_dim=1, num_envs=1, seed=0))
+    assert rand < -1000.0, rand
+
+
+class LinearHeads:
+    """next = obs + act·k_h + w_e (heads differ in gain k_h, members in a known offset w_e), std σ."""
+
+    def __init__(self, gains, offsets, history: int = 3, context_size: int = 2, sigma: float = 0.0):
+        self.gains = torch.tensor(gains, dtype=torch.float32)  # [H]
+        self.offsets = torch.tensor(offsets, dtype=torch.float32)  # [E]
+        self.ensemble_size, self.num_heads = len(offsets), len(gains)
+        self.history, self.context_size, self.sigma = history, context_size, sigma
+        self.encoded, self.predicted = [], []
+
+    def encode(self, history: History) -> torch.Tensor:
+        self.encoded.append(history)
+        return history.mask.sum(-1, keepdim=True).expand(-1, self.context_size).clone()  # [B, C]
+
+    def predict(self, obs, act, context, head):
+        self.predicted.append((obs.shape, context.shape, None if head is None else head.clone()))
+        k = self.gains.mean() if head is None else self.gains[head][None, :, None, None]  # [1, B, 1, 1]
+        mean = obs + act[..., :1] * k + self.offsets[:, None, None, None]
+        return mean, torch.full_like(mean, self.sigma)
+
+
+def test_adaptive_head_selection_picks_lowest_error_head():
+    model = LinearHeads(gains=[0.0, 1.0, 2.0], offsets=[0.0])
+    agent = MPCAgent(model, lambda s, a, s2: -(s2**2).sum(-1), None,
+                     CEMConfig(population=8, horizon=3, iterations=1, elites=2),
+                     num_envs=3, act_dim=1, particles=1, adapt_window=4)
+    obs = np.zeros((3, 2), np.float32)
+    agent.act(obs)
+    assert agent.last_heads.tolist() == [0, 0, 0]  # no transitions yet: head 0
+    true_gain = np.array([2.0, 0.0, 1.0], np.float32)  # env b follows head (2, 0, 1)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        a = rng.uniform(-1, 1, (3, 1)).astype(np.float32)
+        agent.act(obs)
+        agent.observe(obs, a, obs + a * true_gain[:, None])
+    err = agent.head_errors().numpy()  # [B, H]: MSE of head h on env b = (k_h − k_b)²·mean(a²) / o
+    assert err.shape == (3, 3)
+    agent.act(obs)
+    assert agent.last_heads.tolist() == [2, 0, 1]
+    assert np.allclose(err[np.arange(3), [2, 0, 1]], 0.0, atol=1e-10)
+    # planning used each env's own head for all its rows
+    assert model.predicted[-1][2].tolist() == [2, 0, 1]
+    agent.reset([1])
+    agent.act(obs)
+    assert agent.last_heads.tolist() == [2, 0, 1]  # env 1 back to head 0 (= its old one here)
+    agent.reset([0])
+    agent.act(obs)
+    assert agent.last_heads.tolist() == [0, 0, 1]
+
+
+def test_average_heads_passes_none():
+    model = LinearHeads(gains=[0.0, 2.0], offsets=[0.0])
+    agent = MPCAgent(model, lambda s, a, s2: s2[..., 0], None, CEMConfig(population=4, horizon=2, iterations=1, elites=1),
+                     num_envs=2, act_dim=1, particles=1, head_selection="average")
+    agent.act(np.zeros((2, 1), np.float32))
+    assert model.predicted[-1][2] is None and agent.last_heads.tolist() == [-1, -1]
+
+
+def test_particles_fixed_to_members_and_rows():
+    # next = s + a_j + w_e: a particle of candidate j fixed to member e has s_t = s0 + t·(a_j + w_e);
+    # with the nonlinear reward s_t² a particle that switched members would score differently
+    offsets = [0.0, 1.0, 3.0, -2.0]
+    model = LinearHeads(gains=[1.0], offsets=offsets, context_size=0)
+    cfg = CEMConfig(population=5, horizon=4, iterations=1, elites=1)
+    agent = MPCAgent(model, lambda s, a, s2: s2[..., 0] ** 2, None, cfg, num_envs=2, act_dim=1, particles=8)
+    obs = np.array([[0.0], [1.0]], np.float32)
+    a_j = torch.linspace(-1, 1, 5)  # one constant action per candidate
+    scores = agent.imagined_returns(obs, a_j.view(1, 5, 1, 1).expand(2, 5, 4, 1))
+    shape, ctx_shape, _ = model.predicted[-1]
+    assert shape == (4, 2, 5 * 2, 1) and ctx_shape == (2, 0)  # [E, B, pop·P/E, o]
+    t = torch.arange(1, 5, dtype=torch.float64)
+    w = torch.tensor(offsets, dtype=torch.float64)
+    expected = torch.stack([
+        ((s0 + t[None, None] * (a_j.double()[:, None, None] + w[None, :, None])) ** 2).sum(-1).mean(-1)
+        for s0 in (0.0, 1.0)
+    ])  # [B, P]
+    assert torch.allclose(scores.double(), expected, atol=1e-4)
+
+
+def test_particles_sample_with_std_and_are_seeded():
+    model = LinearHeads(gains=[0.0], offsets=[0.0, 0.0], context_size=0, sigma=1.0)
+    cfg = CEMConfig(population=3, horizon=5, iterations=1, elites=1)
+    mk = lambda p: MPCAgent(model, lambda s, a, s2: s2[..., 0], None, cfg, num_envs=1, act_dim=1,  # noqa: E731
+                            particles=p, seed=3)
+    acts = torch.zeros(1, 3, 5, 1)
+    s1 = mk(2000).imagined_returns(np.zeros((1, 1), np.float32), acts)
+    s2 = mk(2000).imagined_returns(np.zeros((1, 1), np.float32), acts)
+    assert torch.equal(s1, s2)
+    # random walk: Σ_{t=1..5} s_t has variance Σ t² = 55; mean over 2000 particles → std √(55/2000) ≈ 0.17
+    assert float(s1.abs().max()) < 0.8
+    one = mk(2).imagined_returns(np.zeros((1, 1), np.float32), torch.zeros(1, 2000, 5, 1))
+    assert abs(float(one.var()) - 55 / 2) < 5.0  # 2 particles per candidate: variance 55/2
+
+
+def test_termination_stops_rewards():
+    model = LinearHeads(gains=[1.0], offsets=[0.0], context_size=0)
+    cfg = CEMConfig(population=2, horizon=6, iterations=1, elites=1)
+    term = lambda s, a, s2: s2[..., 0] >= 2.5  # noqa: E731
+    agent = MPCAgent(model, lambda s, a, s2: torch.ones_like(s2[..., 0]), term, cfg, num_envs=1, act_dim=1, particles=1)
+    acts = torch.tensor([1.0, 0.0]).view(1, 2, 1, 1).expand(1, 2, 6, 1)  # +1 per step vs. standing still
+    scores = agent.imagined_returns(np.zeros((1, 1), np.float32), acts)
+    assert scores.tolist() == [[3.0, 6.0]]  # terminates on step 3 (its reward counts), the other never
+
+
+def test_history_window_and_contexts():
+    model = LinearHeads(gains=[0.0, 1.0], offsets=[0.0], history=3, context_size=2)
+    agent = MPCAgent(model, lambda s, a, s2: s2[..., 0], None, CEMConfig(population=4, horizon=2, iterations=1, elites=1),
+                     num_envs=2, act_dim=1, particles=1)
+    obs = np.zeros((2, 1), np.float32)
+    for k in range(4):
+        agent.act(obs + k)
+        agent.observe(obs + k, np.full((2, 1), k, np.float32), obs + 2 * k + 1)
+    h = agent.history()
+    assert h.mask.tolist() == [[1, 1, 1]] * 2
+    assert h.delta[0, :, 0].tolist() == [2.0, 3.0, 4.0] and h.act[0, :, 0].tolist() == [1.0, 2.0, 3.0]
+    agent.reset([0])
+    h = agent.history()
+    assert h.mask.tolist() == [[0, 0, 0], [1, 1, 1]]
+    n_enc = len(model.encoded)
+    agent.act(obs)
+    assert len(model.encoded) == n_enc + 1  # contexts once per control step
+    assert agent.last_context[:, 0].tolist() == [0.0, 3.0]
+
+
+def test_bad_inputs():
+    model = LinearHeads(gains=[0.0], offsets=[0.0, 1.0])
+    cfg = CEMConfig(population=4, horizon=2, iterations=1, elites=1)
+    with pytest.raises(ValueError, match="multiple of ensemble_size"):
+        MPCAgent(model, None, None, cfg, num_envs=1, act_dim=1, particles=3)
+    with pytest.raises(ValueError, match="adaptive, average"):
+        MPCAgent(model, None, None, cfg, num_envs=1, act_dim=1, particles=2, head_selection="best")
+    with pytest.raises(ValueError, match="fp32"):
+        MPCAgent(model, None, None, cfg, num_envs=1, act_dim=1, particles=2, precision="fp8")
+    with pytest.raises(ValueError, match="lacks"):
+        MPCAgent(object(), None, None, cfg, num_envs=1, act_dim=1)
+    agent = MPCAgent(model, lambda s, a, s2: s2[..., 0], None, cfg, num_envs=2, act_dim=1, particles=2)
+    with pytest.raises(ValueError, match=r"\[2, o\]"):
+        agent.act(np.zeros((3, 1)))
+
+
+def test_random_agent():
+    ag = RandomAgent(act_dim=2, num_envs=3, seed=0)
+    a = ag.act(np.zeros((3, 4)))
+    assert a.shape == (3, 2) and a.dtype == np.float32 and np.abs(a).max() <= 1.0
+    ag.observe(np.zeros((3, 4)), a, np.zeros((3, 4)))
+    ag.reset([0])
+    b = RandomAgent(act_dim=2, num_envs=3, seed=0).act(np.zeros((3, 4)))
+    assert np.array_equal(a, b)
