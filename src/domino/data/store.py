@@ -6,6 +6,7 @@ import io
 import json
 import os
 import re
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -168,7 +169,7 @@ class TrajectoryStore:
         for _, path in found:
             try:
                 store.add(Episode.from_file(path))
-            except (OSError, ValueError, KeyError) as e:
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
                 raise ValueError(f"corrupt episode file {path}: {e}") from e
         store._saved[str(directory.resolve())] = set(indices)
         return store

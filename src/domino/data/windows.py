@@ -35,6 +35,14 @@ class History:
         """Index the leading (batch) dims."""
         return History(self.delta[index], self.act[index], self.mask[index])
 
+    def reshape(self, *lead: int) -> "History":
+        """The same windows with the leading (batch) dims reshaped, e.g. [E*B, Hp, .] -> [E, B, Hp, .]."""
+        return History(
+            self.delta.reshape(*lead, *self.delta.shape[-2:]),
+            self.act.reshape(*lead, *self.act.shape[-2:]),
+            self.mask.reshape(*lead, self.mask.shape[-1]),
+        )
+
     @property
     def length(self) -> int:
         return int(self.mask.shape[-1])

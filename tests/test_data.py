@@ -1,0 +1,365 @@
+"""Tests for domino.data: the store, history/future windows, env-grouped sampling, normalisers, processing."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+import torch
+
+import domino.data.store as store_mod
+from domino.data import (
+    ContrastiveSampler,
+    Episode,
+    History,
+    Normalizer,
+    TrajectoryStore,
+    WindowSampler,
+    history_from_arrays,
+    input_obs_dim,
+    model_input_obs,
+    model_target,
+    next_obs_from_target,
+)
+from domino.envs.registry import ModelSpec
+
+O, A = 3, 2
+
+
+def _episode(rng, T, key, confounders=None):
+    obs = rng.normal(size=(T + 1, O)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(T, A)).astype(np.float32)
+    rew = rng.normal(size=T).astype(np.float32)
+    return Episode(obs, act, rew, key, confounders or {"mass": float(len(key))})
+
+
+def _store(seed=0, lengths=(3, 12, 25, 7, 1, 16), keys=None):
+    rng = np.random.default_rng(seed)
+    keys = keys or [f"env{i % 3}" for i in range(len(lengths))]
+    return TrajectoryStore([_episode(rng, T, k) for T, k in zip(lengths, keys)])
+
+
+# ---------------------------------------------------------------- store
+
+
+def test_add_keeps_arrays_without_copying():
+    rng = np.random.default_rng(0)
+    store = TrajectoryStore()
+    eps = [_episode(rng, 5, "a"), _episode(rng, 8, "b"), _episode(rng, 4, "a")]
+    ids = [store.add(ep) for ep in eps]
+    assert ids == [0, 1, 2] and len(store) == 3 and store.num_steps == 17
+    for ep, kept in zip(eps, store.episodes):
+        assert kept is ep
+        assert kept.obs is ep.obs and np.shares_memory(kept.act, ep.act) and np.shares_memory(kept.rew, ep.rew)
+    assert store.env_keys() == ["a", "b"]
+    assert store.episodes_of("a") == [0, 2] and store.episodes_of("b") == [1]
+    assert store.env_index_per_episode().tolist() == [0, 1, 0]
+    with pytest.raises(KeyError, match="known keys"):
+        store.episodes_of("zzz")
+
+
+def test_episode_validates_shapes_and_store_dims():
+    with pytest.raises(ValueError, match="T\\+1"):
+        Episode(np.zeros((5, 3)), np.zeros((5, 2)), np.zeros(5), "a", {})
+    with pytest.raises(ValueError, match="obs \\[T\\+1, o\\]"):
+        Episode(np.zeros(5), np.zeros((4, 2)), np.zeros(4), "a", {})
+    store = _store()
+    with pytest.raises(ValueError, match="dims"):
+        store.add(Episode(np.zeros((3, O + 1)), np.zeros((2, A)), np.zeros(2), "a", {}))
+
+
+def _assert_same(s1: TrajectoryStore, s2: TrajectoryStore):
+    assert len(s1) == len(s2) and s1.env_keys() == s2.env_keys() and s1.num_steps == s2.num_steps
+    for a, b in zip(s1.episodes, s2.episodes):
+        np.testing.assert_array_equal(a.obs, b.obs)
+        np.testing.assert_array_equal(a.act, b.act)
+        np.testing.assert_array_equal(a.rew, b.rew)
+        assert a.env_key == b.env_key and a.confounders == b.confounders
+        assert b.obs.dtype == np.float32
+
+
+def test_save_load_round_trip_incremental_and_temp_files(tmp_path, monkeypatch):
+    writes = []
+    real_write = store_mod.atomic_write_bytes
+    monkeypatch.setattr(store_mod, "atomic_write_bytes", lambda p, d: (writes.append(p.name), real_write(p, d)))
+    store = _store(lengths=(4, 6, 2))
+    store.save(tmp_path)
+    assert sorted(writes) == ["episode_000000.npz", "episode_000001.npz", "episode_000002.npz"]
+    _assert_same(store, TrajectoryStore.load(tmp_path))
+
+    writes.clear()
+    rng = np.random.default_rng(9)
+    store.add(_episode(rng, 5, "env7", {"mass": 1.5, "damping": 0.25}))
+    store.add(_episode(rng, 3, "env0"))
+    store.save(tmp_path)
+    assert writes == ["episode_000003.npz", "episode_000004.npz"]  # only the new episodes
+    store.save(tmp_path)
+    assert len(writes) == 2  # nothing new: nothing written
+
+    # stray temp files (a crash mid-write) are ignored
+    (tmp_path / ".episode_000005.npz.abc123.tmp").write_bytes(b"garbage")
+    (tmp_path / "episode_000006.npz.tmp").write_bytes(b"garbage")
+    loaded = TrajectoryStore.load(tmp_path)
+    _assert_same(store, loaded)
+
+    # a loaded store saving into its own directory writes nothing; adding then saving writes one file
+    writes.clear()
+    loaded.save(tmp_path)
+    assert writes == []
+    loaded.add(_episode(rng, 2, "env1"))
+    loaded.save(tmp_path)
+    assert writes == ["episode_000005.npz"]
+    _assert_same(loaded, TrajectoryStore.load(tmp_path))
+
+
+def test_load_errors(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        TrajectoryStore.load(tmp_path / "missing")
+    _store(lengths=(2, 3, 4)).save(tmp_path)
+    (tmp_path / "episode_000001.npz").unlink()
+    with pytest.raises(ValueError, match="missing episodes \\[1\\]"):
+        TrajectoryStore.load(tmp_path)
+    (tmp_path / "episode_000001.npz").write_bytes(b"not an npz")
+    with pytest.raises(ValueError, match="corrupt"):
+        TrajectoryStore.load(tmp_path)
+
+
+def test_split_by_episode():
+    store = _store(lengths=tuple(range(1, 21)), keys=[f"e{i % 4}" for i in range(20)])
+    train, hold = store.split(0.25, np.random.default_rng(0))
+    assert len(train) == 15 and len(hold) == 5
+    ids = lambda s: {id(ep) for ep in s.episodes}  # noqa: E731
+    assert ids(train) | ids(hold) == ids(store) and not ids(train) & ids(hold)
+    assert train.num_steps + hold.num_steps == store.num_steps
+    t2, h2 = store.split(0.25, np.random.default_rng(0))
+    assert ids(t2) == ids(train)
+    assert len(store.split(0.0, np.random.default_rng(0))[1]) == 0
+    with pytest.raises(ValueError, match="holdout_fraction"):
+        store.split(1.0, np.random.default_rng(0))
+
+
+# ---------------------------------------------------------------- windows
+
+
+def _brute_window(ep: Episode, t: int, Hp: int, Hf: int):
+    """Loop construction of one (history, future) window."""
+    delta = np.zeros((Hp, O), np.float32)
+    act = np.zeros((Hp, A), np.float32)
+    mask = np.zeros(Hp, np.float32)
+    for slot in range(Hp):
+        k = t - Hp + slot
+        if k >= 0:
+            delta[slot] = ep.obs[k + 1] - ep.obs[k]
+            act[slot] = ep.act[k]
+            mask[slot] = 1
+    fobs, fact, fnext, fmask = [], [], [], []
+    for j in range(Hf):
+        s = t + j
+        if s < ep.length:
+            fobs.append(ep.obs[s]), fact.append(ep.act[s]), fnext.append(ep.obs[s + 1]), fmask.append(1.0)
+        else:
+            fmask.append(0.0)
+    return delta, act, mask, fobs, fact, fnext, np.array(fmask, np.float32)
+
+
+def test_gather_matches_brute_force_everywhere():
+    store = _store()
+    Hp, Hf = 10, 5
+    sampler = WindowSampler(store, history=Hp, future=Hf, generator=np.random.default_rng(0))
+    episode = np.concatenate([np.full(ep.length, i) for i, ep in enumerate(store.episodes)])
+    t = np.concatenate([np.arange(ep.length) for ep in store.episodes])
+    b = sampler.gather(episode, t)
+    n = len(t)
+    assert n == store.num_steps == sampler.num_windows
+    assert b.history.delta.shape == (n, Hp, O) and b.history.act.shape == (n, Hp, A) and b.history.mask.shape == (n, Hp)
+    assert b.obs.shape == (n, Hf, O) and b.act.shape == (n, Hf, A) and b.next_obs.shape == (n, Hf, O)
+    assert b.future_mask.shape == (n, Hf) and b.env_index.dtype == torch.long
+    env_index = store.env_index_per_episode()
+    for r in range(n):
+        ep = store.episodes[episode[r]]
+        delta, act, mask, fobs, fact, fnext, fmask = _brute_window(ep, t[r], Hp, Hf)
+        np.testing.assert_allclose(b.history.delta[r].numpy(), delta, atol=1e-6)
+        np.testing.assert_array_equal(b.history.act[r].numpy(), act)
+        np.testing.assert_array_equal(b.history.mask[r].numpy(), mask)
+        np.testing.assert_array_equal(b.future_mask[r].numpy(), fmask)
+        m = int(fmask.sum())
+        np.testing.assert_array_equal(b.obs[r, :m].numpy(), np.array(fobs))
+        np.testing.assert_array_equal(b.act[r, :m].numpy(), np.array(fact))
+        np.testing.assert_array_equal(b.next_obs[r, :m].numpy(), np.array(fnext))
+        assert torch.all(torch.isfinite(b.obs[r])) and torch.all(torch.isfinite(b.next_obs[r]))
+        assert b.env_index[r].item() == env_index[episode[r]]
+        assert b.episode[r].item() == episode[r] and b.t[r].item() == t[r]
+        # the MPC agent's single-window helper agrees, also on arrays truncated at t
+        h = history_from_arrays(ep.obs[: t[r] + 1], ep.act[: t[r]], int(t[r]), Hp)
+        assert isinstance(h, History) and h.delta.shape == (Hp, O)
+        np.testing.assert_allclose(h.delta.numpy(), delta, atol=1e-6)
+        np.testing.assert_array_equal(h.act.numpy(), act)
+        np.testing.assert_array_equal(h.mask.numpy(), mask)
+    # t = 0: all padding; t >= Hp: no padding
+    assert b.history.mask[t == 0].sum() == 0
+    assert torch.all(b.history.mask[torch.from_numpy(t >= Hp)] == 1)
+    with pytest.raises(ValueError, match="t out of range"):
+        sampler.gather(np.array([0]), np.array([store.episodes[0].length]))
+    with pytest.raises(ValueError, match="episode index"):
+        sampler.gather(np.array([len(store)]), np.array([0]))
+
+
+def test_history_from_arrays_errors_and_features():
+    obs, act = np.zeros((4, O)), np.zeros((3, A))
+    with pytest.raises(ValueError, match="t=5"):
+        history_from_arrays(obs, act, 5, 10)
+    h = history_from_arrays(obs, act, 3, 10)
+    assert h.features().shape == (10, O + A) and h.mask.sum() == 3
+
+
+def test_epoch_visits_every_window_once_and_sample_is_uniform():
+    store = _store()
+    sampler = WindowSampler(store, generator=np.random.default_rng(1))
+    seen = Counter()
+    sizes = []
+    for b in sampler.epoch(16):
+        sizes.append(len(b))
+        seen.update(zip(b.episode.tolist(), b.t.tolist()))
+    want = {(i, t) for i, ep in enumerate(store.episodes) for t in range(ep.length)}
+    assert set(seen) == want and set(seen.values()) == {1}
+    assert sum(sizes) == store.num_steps and all(s == 16 for s in sizes[:-1])
+    assert all(len(b) == 16 for b in sampler.epoch(16, drop_last=True))
+    # uniform over windows: each window's frequency ≈ 1 / num_windows
+    b = sampler.sample(64 * store.num_steps)
+    counts = Counter(zip(b.episode.tolist(), b.t.tolist()))
+    assert set(counts) == want
+    assert max(counts.values()) < 3 * 64 and min(counts.values()) > 64 / 3
+
+
+def test_samplers_follow_a_growing_store_and_reject_empty():
+    store = TrajectoryStore()
+    with pytest.raises(ValueError, match="empty"):
+        WindowSampler(store).sample(4)
+    rng = np.random.default_rng(0)
+    store.add(_episode(rng, 5, "a"))
+    sampler = WindowSampler(store, generator=rng)
+    assert sampler.num_windows == 5
+    store.add(_episode(rng, 7, "b"))
+    assert sampler.num_windows == 12
+    assert set(sampler.sample(500).episode.tolist()) == {0, 1}
+
+
+# ---------------------------------------------------------------- contrastive sampling
+
+
+def _signed_store(num_envs=6, eps_per_env=3, seed=0):
+    """Episodes whose every Δs equals (env number + 1): a history reveals the env it came from."""
+    rng = np.random.default_rng(seed)
+    store = TrajectoryStore()
+    for e in range(eps_per_env):
+        for v in range(num_envs):
+            T = int(rng.integers(4, 30))
+            obs = (np.arange(T + 1)[:, None] * (v + 1) + np.zeros((1, O))).astype(np.float32)
+            act = rng.uniform(-1, 1, size=(T, A)).astype(np.float32)
+            store.add(Episode(obs, act, np.zeros(T, np.float32), f"v{v}", {"mass": float(v)}))
+    return store
+
+
+def _env_from_history(h: History) -> torch.Tensor:
+    """The env number written into the histories' Δs (-1 where there are no real pairs)."""
+    s = (h.delta[..., 0] * h.mask).sum(-1)
+    n = h.mask.sum(-1)
+    return torch.where(n > 0, s / n.clamp_min(1) - 1, torch.full_like(s, -1)).round().long()
+
+
+def test_contrastive_groups_by_env_key():
+    store = _signed_store(num_envs=6)
+    K1 = 15
+    cs = ContrastiveSampler(store, history=10, num_negatives=K1, generator=np.random.default_rng(0))
+    key_number = torch.tensor([int(k[1:]) for k in store.env_keys()])  # env index -> v
+    neg_counts = torch.zeros(len(key_number))
+    for _ in range(30):
+        b = cs.sample(64)
+        assert b.anchor.delta.shape == (64, 10, O) and b.positive.mask.shape == (64, 10)
+        assert b.negatives.delta.shape == (64, K1, 10, O) and b.negative_env.shape == (64, K1)
+        assert torch.all(b.positive_env == b.anchor_env)
+        assert torch.all(b.negative_env != b.anchor_env[:, None])
+        # independently: the data itself comes from the claimed envs
+        assert torch.all(_env_from_history(b.anchor) == key_number[b.anchor_env])
+        assert torch.all(_env_from_history(b.positive) == key_number[b.anchor_env])
+        neg_true = _env_from_history(b.negatives)
+        assert torch.all(neg_true == key_number[b.negative_env])
+        assert torch.all(neg_true != key_number[b.anchor_env][:, None])
+        # positives and negatives are full windows where the episode allows (all episodes here have T >= 4)
+        assert torch.all(b.positive.mask.sum(-1) >= 4) and torch.all(b.negatives.mask.sum(-1) >= 4)
+        neg_counts += torch.bincount(b.negative_env.reshape(-1), minlength=len(key_number))
+    # every other env serves as a negative, roughly uniformly
+    frac = neg_counts / neg_counts.sum()
+    assert torch.all((frac > 0.5 / 6) & (frac < 2.0 / 6))
+
+
+def test_contrastive_sample_for_uses_the_given_anchors():
+    store = _signed_store(num_envs=5, eps_per_env=2)
+    ws = WindowSampler(store, generator=np.random.default_rng(2))
+    cs = ContrastiveSampler(store, generator=np.random.default_rng(3))
+    wb = ws.sample(128)
+    cb = cs.sample_for(wb.episode, wb.t)  # torch tensors accepted
+    assert torch.equal(cb.anchor.delta, wb.history.delta) and torch.equal(cb.anchor.mask, wb.history.mask)
+    assert torch.equal(cb.anchor_env, wb.env_index) and torch.equal(cb.positive_env, wb.env_index)
+    assert torch.all(cb.negative_env != wb.env_index[:, None])
+
+
+def test_contrastive_needs_two_envs():
+    store = _store(keys=["only"] * 6)
+    with pytest.raises(ValueError, match=">= 2 env_keys"):
+        ContrastiveSampler(store)
+    store.add(_episode(np.random.default_rng(0), 5, "second"))
+    cs = ContrastiveSampler(store, num_negatives=3)
+    b = cs.sample(10)
+    assert torch.all(b.negative_env != b.anchor_env[:, None])
+
+
+# ---------------------------------------------------------------- normaliser
+
+
+def test_normalizer_fit_forward_inverse():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(5000, 4, generator=g) * torch.tensor([3.0, 0.01, 100.0, 1.0]) + torch.tensor([1.0, -2.0, 50.0, 0.0])
+    x[:, 3] = 7.0  # a constant dim: left unscaled, not blown up
+    norm = Normalizer(4).fit(x)
+    z = norm(x)
+    assert torch.allclose(z[:, :3].mean(0), torch.zeros(3), atol=1e-4)
+    assert torch.allclose(z[:, :3].std(0, unbiased=False), torch.ones(3), atol=1e-4)
+    assert torch.allclose(z[:, 3], torch.zeros(5000)) and norm.std[3].item() == 1.0
+    assert torch.allclose(norm.inverse(z), x, rtol=1e-5, atol=1e-4)
+    # leading dims and masks
+    y = x.reshape(50, 100, 4)
+    mask = torch.zeros(50, 100)
+    mask[:10] = 1
+    n2 = Normalizer(4).fit(y, mask=mask)
+    assert torch.allclose(n2.mean, x[:1000].double().mean(0).float(), atol=1e-4)
+    # buffers travel in the state_dict
+    n3 = Normalizer(4)
+    n3.load_state_dict(norm.state_dict())
+    assert torch.equal(n3(x), z)
+    with pytest.raises(ValueError, match="\\[..., 4\\]"):
+        Normalizer(4).fit(torch.zeros(10, 3))
+
+
+# ---------------------------------------------------------------- processing
+
+
+def test_processing_targets_round_trip_and_angles():
+    spec = ModelSpec(absolute_target_dims=(1,), angle_dims=(2, 4), dropped_input_dims=(0, 4))
+    g = torch.Generator().manual_seed(0)
+    obs, nxt = torch.randn(7, 3, 5, generator=g), torch.randn(7, 3, 5, generator=g)
+    target = model_target(obs, nxt, spec)
+    assert torch.allclose(target[..., 1], nxt[..., 1])
+    assert torch.allclose(target[..., [0, 2, 3, 4]], (nxt - obs)[..., [0, 2, 3, 4]])
+    assert torch.allclose(next_obs_from_target(obs, target, spec), nxt, atol=1e-6)
+    inp = model_input_obs(obs, spec)
+    # dims 0 and 4 dropped (4 is also an angle: dropped wins); 1, 3 kept; 2 -> sin, cos
+    assert input_obs_dim(5, spec) == inp.shape[-1] == 4
+    assert torch.equal(inp[..., :2], obs[..., [1, 3]])
+    assert torch.allclose(inp[..., 2], torch.sin(obs[..., 2])) and torch.allclose(inp[..., 3], torch.cos(obs[..., 2]))
+    plain = ModelSpec()
+    assert input_obs_dim(5, plain) == 5 and torch.equal(model_input_obs(obs, plain), obs)
+    assert torch.allclose(next_obs_from_target(obs, model_target(obs, nxt, plain), plain), nxt, atol=1e-6)
+    with pytest.raises(ValueError, match="outside"):
+        model_input_obs(obs, ModelSpec(angle_dims=(9,)))
