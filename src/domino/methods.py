@@ -146,7 +146,7 @@ _PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def model_config(method: str, **overrides: Any) -> ModelConfig:
+def model_config(method: str, /, **overrides: Any) -> ModelConfig:
     """The method's preset plus ``overrides`` (field name -> value), validated (ValueError)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; valid methods: {', '.join(METHODS)}")

@@ -1,0 +1,274 @@
+"""Encoder, momentum copy, batched multi-head ensemble, WorldModel encode/predict, method presets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+import torch.nn.functional as F
+import yaml
+
+from domino.data import History, next_obs_from_target
+from domino.envs.registry import ModelSpec
+from domino.methods import METHOD_TABLE, METHODS, ModelConfig, model_config
+from domino.models import ContextEncoder, MomentumEncoder, MultiHeadEnsemble, WorldModel, soft_bound_logvar
+
+OBS, ACT, HP = 7, 3, 4
+SPEC = ModelSpec(absolute_target_dims=(0,), angle_dims=(2,), dropped_input_dims=(1,))
+SMALL = dict(hidden_size=16, num_layers=2, weight_decay=(1e-5, 2e-5, 3e-5), encoder_hidden=(32, 16, 8), history=HP)
+
+
+def _gen(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+def _history(B: int, seed: int = 0, pad: int = 1) -> History:
+    g = _gen(seed)
+    mask = torch.ones(B, HP)
+    mask[:, :pad] = 0
+    delta = torch.randn(B, HP, OBS, generator=g) * mask[..., None]
+    act = torch.rand(B, HP, ACT, generator=g) * 2 - 1
+    return History(delta, act * mask[..., None], mask)
+
+
+def _world_model(method: str, **kw) -> WorldModel:
+    cfg = model_config(method, **{**SMALL, **kw})
+    wm = WorldModel(cfg, OBS, ACT, SPEC, generator=_gen(1))
+    # non-trivial normalisers so raw/normalised conversions are exercised
+    g = _gen(2)
+    with torch.no_grad():
+        for norm in (wm.obs_norm, wm.act_norm, wm.target_norm, wm.delta_norm):
+            norm.mean.copy_(torch.randn(norm.dim, generator=g))
+            norm.std.copy_(torch.rand(norm.dim, generator=g) + 0.5)
+    return wm
+
+
+def _member_loop_reference(ens: MultiHeadEnsemble, x: torch.Tensor, ctx: torch.Tensor | None):
+    """Per-member, per-env loop on the plain concatenated input: (mean, logvar) [E, B, R, H, o]."""
+    E, B, R, _ = x.shape
+    means, logvars = [], []
+    for e in range(E):
+        per_env_m, per_env_v = [], []
+        for b in range(B):
+            h = x[e, b]
+            if ctx is not None:
+                h = torch.cat([h, ctx[b].expand(R, -1)], dim=-1)  # plain concatenation
+            for w, bias in zip(ens.weights, ens.biases):
+                h = F.silu(h @ w[e] + bias[e])
+            heads_m, heads_v = [], []
+            for k in range(ens.num_heads):
+                out = h @ ens.out_weight[e, k] + ens.out_bias[e, k]
+                m, lv = out.split(ens.out_dim, dim=-1)
+                heads_m.append(m)
+                heads_v.append(soft_bound_logvar(lv, ens.min_logvar, ens.max_logvar))
+            per_env_m.append(torch.stack(heads_m, -2))
+            per_env_v.append(torch.stack(heads_v, -2))
+        means.append(torch.stack(per_env_m))
+        logvars.append(torch.stack(per_env_v))
+    return torch.stack(means), torch.stack(logvars)
+
+
+# ---- encoder -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+@pytest.mark.parametrize("E,H", [(1, 1), (5, 3), (1, 3), (5, 1)])
+def test_world_model_shapes(n: int, E: int, H: int) -> None:
+    wm = _world_model("domino", num_contexts=n, ensemble_size=E, num_heads=H, context_dim=5)
+    B, R = 3, 6
+    hist = _history(B)
+    assert wm.encode_heads(hist).shape == (B, n, 5)
+    ctx = wm.encode(hist)
+    assert ctx.shape == (B, n * 5) == (B, wm.context_size)
+    obs, act = torch.randn(E, B, R, OBS), torch.rand(E, B, R, ACT)
+    for head in (None, torch.arange(B) % H):
+        mean, std = wm.predict(obs, act, ctx, head)
+        assert mean.shape == std.shape == (E, B, R, OBS)
+        assert bool((std > 0).all()) and bool(torch.isfinite(mean).all())
+    m_all, lv_all = wm.forward_normalised(obs, act, ctx, None)
+    assert m_all.shape == lv_all.shape == (E, B, R, H, OBS)
+    # negatives-shaped input: any leading dims
+    neg = History(torch.randn(B, 4, HP, OBS), torch.randn(B, 4, HP, ACT), torch.ones(B, 4, HP))
+    assert wm.encode_heads(neg, key=True).shape == (B, 4, n, 5)
+
+
+def test_context_sizes_per_method() -> None:
+    sizes = {m: _world_model(m, num_contexts=3, context_dim=4).context_size for m in METHODS}
+    assert sizes == {"vanilla": 0, "cadm": 4, "tmcl": 4, "mino": 12, "domino": 12}
+    wm = _world_model("vanilla")
+    ctx = wm.encode(_history(2))
+    assert ctx.shape == (2, 0)
+    mean, std = wm.predict(torch.randn(5, 2, 3, OBS), torch.rand(5, 2, 3, ACT), ctx, None)
+    assert mean.shape == (5, 2, 3, OBS)
+    assert wm.num_heads == 1 and wm.momentum is None and wm.encoder is None
+    assert _world_model("mino").encode_heads(_history(2)).shape == (2, 1, 20)
+    assert _world_model("tmcl").momentum is None and _world_model("mino").momentum is not None
+
+
+def test_encoder_ignores_padding_content() -> None:
+    wm = _world_model("domino")
+    hist = _history(4, pad=2)
+    junk = History(hist.delta + 100 * (1 - hist.mask)[..., None], hist.act - 50 * (1 - hist.mask)[..., None], hist.mask)
+    assert torch.equal(wm.encode(hist), wm.encode(junk))
+    x = wm.encoder_input(hist)
+    assert x.shape == (4, HP * (OBS + ACT))
+    assert torch.equal(x.view(4, HP, -1)[:, :2], torch.zeros(4, 2, OBS + ACT))
+
+
+def test_momentum_update_is_exact_ema() -> None:
+    q = ContextEncoder(10, 2, 3, (8, 8, 8), generator=_gen(0))
+    me = MomentumEncoder(q)
+    assert all(torch.equal(a, b) for a, b in zip(me.key.parameters(), q.parameters()))
+    assert not any(p.requires_grad for p in me.key.parameters())
+    with torch.no_grad():
+        for p in q.parameters():
+            p.add_(torch.randn(p.shape, generator=_gen(5)))
+    key0 = [p.clone() for p in me.key.parameters()]
+    m = 0.9
+    me.update(m)
+    for k, k_old, qp in zip(me.key.parameters(), key0, q.parameters()):
+        ref = m * k_old + (1 - m) * qp
+        assert torch.allclose(k, ref, rtol=0, atol=1e-7)
+        assert not torch.equal(k, k_old)
+    assert (k - ref).abs().max() < 1e-7
+
+
+# ---- ensemble ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("E,H,C", [(1, 1, 0), (5, 3, 6), (3, 2, 2)])
+def test_batched_ensemble_equals_member_loop(E: int, H: int, C: int) -> None:
+    ens = MultiHeadEnsemble(E, 5, C, 4, hidden_size=12, num_layers=3, num_heads=H, generator=_gen(3))
+    B, R = 3, 4
+    x = torch.randn(E, B, R, 5, generator=_gen(4))
+    ctx = torch.randn(B, C, generator=_gen(6)) if C else None
+    mean, logvar = ens(x, ctx, None)
+    ref_m, ref_v = _member_loop_reference(ens, x, ctx)
+    assert mean.shape == (E, B, R, H, 4)
+    torch.testing.assert_close(mean, ref_m, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(logvar, ref_v, rtol=1e-5, atol=1e-5)
+    if E > 1:  # members are really different functions
+        same_x = x[:1].expand(E, -1, -1, -1)
+        m2, _ = ens(same_x, ctx, None)
+        assert (m2[0] - m2[1]).abs().max() > 1e-3
+
+
+def test_head_selection_equals_all_heads() -> None:
+    ens = MultiHeadEnsemble(4, 5, 3, 6, hidden_size=10, num_layers=2, num_heads=3, generator=_gen(7))
+    B, R = 5, 7
+    x, ctx = torch.randn(4, B, R, 5), torch.randn(B, 3)
+    head = torch.tensor([2, 0, 1, 1, 2])
+    m_all, v_all = ens(x, ctx, None)  # [E, B, R, H, o]
+    m_sel, v_sel = ens(x, ctx, head)
+    idx = head.view(1, B, 1, 1, 1).expand(4, B, R, 1, 6)
+    torch.testing.assert_close(m_sel, m_all.gather(3, idx).squeeze(3), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(v_sel, v_all.gather(3, idx).squeeze(3), rtol=1e-5, atol=1e-6)
+    with torch.no_grad():  # the in-place inference path gives the same numbers
+        m_ng, _ = ens(x, ctx, head)
+    torch.testing.assert_close(m_ng, m_sel)
+
+
+def test_context_split_equals_concatenation() -> None:
+    ens = MultiHeadEnsemble(3, 4, 5, 2, hidden_size=8, num_layers=1, generator=_gen(8))
+    B, R = 2, 3
+    x, ctx = torch.randn(3, B, R, 4), torch.randn(B, 5)
+    split = ens.context_part(ctx, B) + torch.einsum("ebri,eih->ebrh", x, ens.weights[0][:, :4])
+    full = torch.cat([x, ctx[None, :, None].expand(3, B, R, 5)], -1)
+    plain = torch.einsum("ebri,eih->ebrh", full, ens.weights[0]) + ens.biases[0].unsqueeze(1)
+    torch.testing.assert_close(split, plain, rtol=1e-5, atol=1e-6)
+    assert ens.context_part(ctx, B).shape == (3, B, 1, 8)  # once per env, broadcast over R
+
+
+def test_soft_bounded_logvar_and_regularisers() -> None:
+    ens = MultiHeadEnsemble(2, 3, 0, 4, hidden_size=8, num_layers=2, num_heads=2)
+    lv = soft_bound_logvar(torch.linspace(-100, 100, 101), ens.min_logvar[:1], ens.max_logvar[:1]).detach()
+    assert float(lv.max()) <= 0.5 + 1e-4 and float(lv.min()) >= -10 - 1e-6  # soft: PETS tail e^-10.5
+    assert float(ens.logvar_bound_loss()) == pytest.approx(4 * 0.5 - 4 * -10.0)
+    decays = (1.0, 2.0, 3.0)
+    ref = sum(d * 0.5 * float((w**2).sum()) for d, w in zip(decays, [*ens.weights, ens.out_weight]))
+    assert float(ens.weight_decay_loss(decays)) == pytest.approx(ref, rel=1e-5)
+    with pytest.raises(ValueError, match="weight-decay"):
+        ens.weight_decay_loss((1.0,))
+
+
+# ---- world model ---------------------------------------------------------------------------------
+def test_predict_raw_space_and_mixture() -> None:
+    wm = _world_model("tmcl", ensemble_size=2)
+    B, R = 2, 3
+    obs, act = torch.randn(2, B, R, OBS), torch.rand(2, B, R, ACT)
+    ctx = wm.encode(_history(B))
+    head = torch.tensor([1, 2])
+    mean, std = wm.predict(obs, act, ctx, head)
+    m_all, lv_all = wm.forward_normalised(obs, act, ctx, None)
+    mn = m_all[:, torch.arange(B), :, head].permute(1, 0, 2, 3)  # [E, B, R, o]
+    lvn = lv_all[:, torch.arange(B), :, head].permute(1, 0, 2, 3)
+    ref_mean = next_obs_from_target(obs, mn * wm.target_norm.std + wm.target_norm.mean, SPEC)
+    torch.testing.assert_close(mean, ref_mean, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(std, (0.5 * lvn).exp() * wm.target_norm.std, rtol=1e-5, atol=1e-6)
+    assert torch.equal(mean[..., 0], (mn * wm.target_norm.std + wm.target_norm.mean)[..., 0])  # absolute dim
+    # head None: equal-weight mixture of the 3 heads
+    mix_mean, mix_std = wm.predict(obs, act, ctx, None)
+    var = lv_all.exp()
+    mu = m_all.mean(-2)
+    ref_var = (var + m_all**2).mean(-2) - mu**2
+    ref = next_obs_from_target(obs, mu * wm.target_norm.std + wm.target_norm.mean, SPEC)
+    torch.testing.assert_close(mix_mean, ref, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(mix_std, ref_var.sqrt() * wm.target_norm.std, rtol=1e-4, atol=1e-5)
+
+
+def test_cadm_backward_model_shapes() -> None:
+    wm = _world_model("cadm", ensemble_size=3)
+    assert wm.backward_model is not None and wm.backward_model.num_heads == 1
+    ctx = wm.encode(_history(4))
+    m, lv = wm.backward_normalised(torch.randn(3, 4, 2, OBS), torch.rand(3, 4, 2, ACT), ctx)
+    assert m.shape == lv.shape == (3, 4, 2, OBS)
+    with pytest.raises(ValueError, match="backward"):
+        _world_model("tmcl").backward_normalised(torch.randn(3, 4, 2, OBS), torch.rand(3, 4, 2, ACT), ctx)
+
+
+def test_bad_context_width_rejected() -> None:
+    wm = _world_model("domino")
+    with pytest.raises(ValueError, match="context must be"):
+        wm.predict(torch.randn(5, 2, 1, OBS), torch.rand(5, 2, 1, ACT), torch.zeros(2, 3), None)
+
+
+# ---- methods ---------------------------------------------------------------------------------------
+def test_presets() -> None:
+    assert METHODS == ("vanilla", "cadm", "tmcl", "mino", "domino")
+    cfg = {m: model_config(m) for m in METHODS}
+    assert [cfg[m].num_heads for m in METHODS] == [1, 1, 3, 3, 3]
+    assert [cfg[m].nce for m in METHODS] == ["none", "none", "none", "infonce", "decomposed"]
+    assert [cfg[m].backward_weight for m in METHODS] == [0.0, 0.5, 0.0, 0.0, 0.0]
+    d = cfg["domino"]
+    assert (d.lr, d.batch_size, d.epochs, d.history, d.future, d.ensemble_size) == (1e-4, 256, 50, 10, 5, 5)
+    assert (d.tau_traj, d.tau_cross, d.context_dim, d.num_contexts) == (0.004, 0.1, 10, 2)
+    assert d.weight_decay == (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
+    assert model_config("domino", lr=1e-3, num_contexts=4).context_size == 40
+    for m in METHODS:
+        assert f"`{m}`" in METHOD_TABLE
+
+
+def test_config_yaml_round_trip() -> None:
+    cfg = model_config("mino", encoder_hidden=(64, 32, 16), lr=3e-4)
+    text = yaml.safe_dump(dataclasses.asdict(cfg))
+    back = ModelConfig(**yaml.safe_load(text))
+    assert back == cfg and isinstance(back.weight_decay, tuple)
+    assert model_config("mino", **{k: v for k, v in yaml.safe_load(text).items()}) == cfg
+
+
+@pytest.mark.parametrize(
+    "method,kw,match",
+    [
+        ("dreamer", {}, "valid methods: vanilla, cadm, tmcl, mino, domino"),
+        ("domino", {"num_contexts": 0}, "num_contexts"),
+        ("domino", {"context_dim": 0}, "context_dim"),
+        ("domino", {"num_heads": 0}, "num_heads"),
+        ("domino", {"ensemble_size": 0}, "ensemble_size"),
+        ("domino", {"weight_decay": (1e-5,)}, "weight_decay"),
+        ("domino", {"momentum": 1.5}, "momentum"),
+        ("domino", {"lr": 0.0}, "lr"),
+        ("domino", {"tau_traj": -1.0}, "tau_traj"),
+        ("domino", {"learning_rate": 1e-3}, "unknown model field"),
+        ("domino", {"method": "tmcl"}, "method"),
+    ],
+)
+def test_bad_configs(method: str, kw: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        model_config(method, **kw)
