@@ -107,26 +107,34 @@ def history_from_arrays(obs: np.ndarray, act: np.ndarray, t: int, length: int) -
 
 
 class _FlatData:
-    """All episodes of a store concatenated once (rebuilt when the store grows), for index-only sampling."""
+    """All episodes of a store concatenated once (rebuilt when the store grows), for index-only sampling.
 
-    def __init__(self, store: TrajectoryStore, device: torch.device | str) -> None:
+    History pairs live in a table with ``pad`` zero rows before each episode, so a window is one
+    ``index_select`` of contiguous rows and the episode-start padding is zeros by construction.
+    """
+
+    def __init__(self, store: TrajectoryStore, device: torch.device | str, pad: int) -> None:
         if len(store) == 0:
             raise ValueError("the trajectory store is empty; collect episodes before sampling")
         eps = store.episodes
-        self.num_episodes = len(eps)
-        self.lengths = np.array([ep.length for ep in eps], dtype=np.int64)  # [E] transitions T_e
-        rows = self.lengths + 1
-        self.start = np.concatenate([[0], np.cumsum(rows)[:-1]]).astype(np.int64)  # [E] row of obs[0]
-        obs = np.concatenate([ep.obs for ep in eps], axis=0)  # [M, o], M = Σ (T_e + 1)
-        act_dim = eps[0].act.shape[1]
-        pad = np.zeros((1, act_dim), dtype=np.float32)
-        act = np.concatenate([a for ep in eps for a in (ep.act, pad)], axis=0)  # [M, a], aligned with obs rows
-        delta = np.zeros_like(obs)
-        delta[:-1] = obs[1:] - obs[:-1]  # row k: s_{k+1} - s_k (rows at an episode's last obs are never read)
-        self.obs = torch.from_numpy(obs).to(device)
-        self.act = torch.from_numpy(act).to(device)
-        self.delta = torch.from_numpy(delta).to(device)
+        self.pad = pad
         self.device = torch.device(device)
+        self.num_episodes = len(eps)
+        self.obs_dim = eps[0].obs.shape[1]
+        self.lengths = np.array([ep.length for ep in eps], dtype=np.int64)  # [E] transitions T_e
+        self.start = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]]).astype(np.int64)  # [E] row of obs[0]
+        act_dim = eps[0].act.shape[1]
+        zero_act = np.zeros((1, act_dim), dtype=np.float32)
+        obs = np.concatenate([ep.obs for ep in eps], axis=0)  # [M, o], M = Σ (T_e + 1)
+        act = np.concatenate([a for ep in eps for a in (ep.act, zero_act)], axis=0)  # [M, a], aligned with obs rows
+        zero_pairs = np.zeros((pad, self.obs_dim + act_dim), dtype=np.float32)
+        pairs = np.concatenate(
+            [p for ep in eps for p in (zero_pairs, np.concatenate([np.diff(ep.obs, axis=0), ep.act], axis=1))], axis=0
+        )  # [P, o + a], P = Σ (pad + T_e): row pair_start[e] + k = (s_{k+1} - s_k, a_k)
+        self.pair_start = (np.cumsum(pad + self.lengths) - self.lengths).astype(np.int64)  # [E]
+        self.obs = torch.from_numpy(obs).to(self.device)
+        self.act = torch.from_numpy(act).to(self.device)
+        self.pairs = torch.from_numpy(pairs).to(self.device)
         # windows t = 0..T_e-1 of each episode, flattened
         self.window_offset = np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)  # [E+1]
         self.num_windows = int(self.window_offset[-1])
@@ -141,16 +149,18 @@ class _FlatData:
     def _idx(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a, dtype=np.int64)).to(self.device)
 
+    def _rows(self, table: torch.Tensor, rows: np.ndarray) -> torch.Tensor:
+        """table[rows] for any index shape [...] -> [..., d] (index_select is far faster than fancy indexing)."""
+        return table.index_select(0, self._idx(rows.reshape(-1))).reshape(*rows.shape, table.shape[1])
+
     def history(self, episode: np.ndarray, t: np.ndarray, length: int) -> History:
         """Histories before t for any index shape [...] -> [..., Hp, ...]."""
-        k = t[..., None] - length + np.arange(length)  # [..., Hp] pair index within the episode
-        valid = k >= 0
-        rows = self.start[episode][..., None] + np.maximum(k, 0)
-        idx = self._idx(rows)
-        mask = torch.from_numpy(valid.astype(np.float32)).to(self.device)
-        delta = self.delta[idx] * mask[..., None]
-        act = self.act[idx] * mask[..., None]
-        return History(delta, act, mask)
+        if length > self.pad:
+            raise ValueError(f"history length {length} exceeds the padding {self.pad} of this sampler")
+        k = t[..., None] - length + np.arange(length)  # [..., Hp] pair index within the episode (>= -pad)
+        both = self._rows(self.pairs, self.pair_start[episode][..., None] + k)  # [..., Hp, o + a]
+        mask = torch.from_numpy((k >= 0).astype(np.float32)).to(self.device)
+        return History(both[..., : self.obs_dim], both[..., self.obs_dim :], mask)
 
     def future(self, episode: np.ndarray, t: np.ndarray, length: int):
         """(obs, act, next_obs [B, Hf, .], mask [B, Hf]); steps past the end repeat the last transition."""
@@ -158,9 +168,8 @@ class _FlatData:
         last = self.lengths[episode][:, None] - 1
         valid = j <= last
         rows = self.start[episode][:, None] + np.minimum(j, last)
-        idx = self._idx(rows)
         mask = torch.from_numpy(valid.astype(np.float32)).to(self.device)
-        return self.obs[idx], self.act[idx], self.obs[idx + 1], mask
+        return self._rows(self.obs, rows), self._rows(self.act, rows), self._rows(self.obs, rows + 1), mask
 
     def random_episode_of_env(self, env: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A uniformly drawn episode of each given env index (any shape)."""
@@ -182,15 +191,16 @@ def _default_rng(generator: np.random.Generator | None) -> np.random.Generator:
 class _StoreView:
     """Keeps a ``_FlatData`` of the store, rebuilt whenever the store has grown."""
 
-    def __init__(self, store: TrajectoryStore, device: torch.device | str) -> None:
+    def __init__(self, store: TrajectoryStore, device: torch.device | str, pad: int) -> None:
         self.store = store
         self.device = device
+        self.pad = pad
         self._flat: _FlatData | None = None
 
     @property
     def flat(self) -> _FlatData:
         if self._flat is None or self._flat.num_episodes != len(self.store):
-            self._flat = _FlatData(self.store, self.device)
+            self._flat = _FlatData(self.store, self.device, self.pad)
         return self._flat
 
 
@@ -211,7 +221,7 @@ class WindowSampler:
         self.history = history
         self.future = future
         self.rng = _default_rng(generator)
-        self._view = _StoreView(store, device)
+        self._view = _StoreView(store, device, history)
 
     @property
     def num_windows(self) -> int:
@@ -286,7 +296,7 @@ class ContrastiveSampler:
         self.history = history
         self.num_negatives = num_negatives
         self.rng = _default_rng(generator)
-        self._view = _StoreView(store, device)
+        self._view = _StoreView(store, device, history)
         self._check()
 
     def _check(self) -> _FlatData:
