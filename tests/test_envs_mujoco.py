@@ -347,3 +347,22 @@ def test_same_seed_same_trajectory_after_other_episodes(env_id: str) -> None:
     for a in acts[::-1]:
         env.step(a)
     np.testing.assert_array_equal(run(), first)
+
+
+def test_env_benchmark_rows() -> None:
+    from domino.bench.envs import format_table, run
+
+    rows = run(steps=30, repeats=1)
+    assert [r["env"] for r in rows] == list(domino.envs.ENV_IDS)
+    for r in rows:
+        assert r["env_steps_per_s"] > 0
+        if r["env"] in ALL_IDS:
+            assert r["bare_replays_env_exactly"] is True  # the bare loop replays the env's own episode
+            assert r["env_over_bare"] == pytest.approx(r["env_steps_per_s"] / r["bare_steps_per_s"])
+            assert r["frame_skip"] == (4 if "Hopper" in r["env"] else 5)
+        else:
+            assert r["bare_steps_per_s"] is None and r["env_over_bare"] is None
+    table = format_table(rows).splitlines()
+    assert len(table) == len(rows) + 2 and table[0].startswith("| env |")
+    with pytest.raises(ValueError, match="steps"):
+        run(steps=0)

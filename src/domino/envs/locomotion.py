@@ -60,7 +60,7 @@ class HalfCheetahEnv(MujocoConfoundedEnv):
         x_before = self.data.qpos[0]
         applied = self._simulate(action)
         self._vx = (self.data.qpos[0] - x_before) / self.dt
-        ctrl_cost = self.ctrl_cost_weight * float(np.sum(np.square(applied)))
+        ctrl_cost = self.ctrl_cost_weight * float(applied @ applied)
         reward = self._vx - ctrl_cost
         return self._get_obs(), reward, False, {"x_velocity": self._vx, "reward_ctrl": -ctrl_cost}
 
@@ -89,7 +89,7 @@ class AntEnv(MujocoConfoundedEnv):
         x_before = self.data.qpos[0]
         applied = self._simulate(action)
         self._vx = (self.data.qpos[0] - x_before) / self.dt
-        ctrl_cost = 0.005 * float(np.sum(np.square(applied)))
+        ctrl_cost = 0.005 * float(applied @ applied)
         return self._get_obs(), self._vx - ctrl_cost + 0.05, False, {"x_velocity": self._vx}
 
 
@@ -118,7 +118,7 @@ class HopperEnv(MujocoConfoundedEnv):
     def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
         applied = self._simulate(action)
         obs = self._get_obs()
-        reward = obs[5] + 1.0 - 1e-3 * float(np.sum(np.square(applied)))
+        reward = obs[5] + 1.0 - 1e-3 * float(applied @ applied)
         return obs, reward, False, {"x_velocity": obs[5]}
 
 
@@ -142,7 +142,7 @@ class SlimHumanoidEnv(MujocoConfoundedEnv):
     def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
         self._simulate(action)
         obs = self._get_obs()
-        ctrl_cost = 0.1 * float(np.sum(np.square(self.data.ctrl)))
+        ctrl_cost = 0.1 * float(self.data.ctrl @ self.data.ctrl)
         alive = 5.0 * float(1.0 < obs[0] < 2.0)
         return obs, (0.25 / 0.015) * obs[22] - ctrl_cost + alive, False, {"x_velocity": obs[22]}
 
@@ -281,7 +281,7 @@ class CrippledHalfCheetahEnv(HalfCheetahEnv):
         x_before = self.data.qpos[0]
         applied = self._simulate(action)
         self._vx = (self.data.qpos[0] - x_before) / self.dt
-        self._applied_cost = self.ctrl_cost_weight * float(np.sum(np.square(applied)))
+        self._applied_cost = self.ctrl_cost_weight * float(applied @ applied)
         info = {"x_velocity": self._vx, "reward_ctrl": -self._applied_cost, "crippled_actuators": self.crippled_actuators}
         return self._get_obs(), self._vx - self._applied_cost, False, info
 

@@ -69,6 +69,8 @@ class MujocoConfoundedEnv(ConfoundedEnv):
         limited = self.model.actuator_ctrllimited.astype(bool)
         self._ctrl_low = np.where(limited, lo, -1.0)
         self._ctrl_high = np.where(limited, hi, 1.0)
+        self._ctrl_mid = 0.5 * (self._ctrl_high + self._ctrl_low)  # ctrl = mid + half · a
+        self._ctrl_half = 0.5 * (self._ctrl_high - self._ctrl_low)
         self.cripple_mask = np.ones(self.model.nu)  # [nu], 0 = actuator disabled
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.obs_dim,), dtype=np.float64)
@@ -106,12 +108,12 @@ class MujocoConfoundedEnv(ConfoundedEnv):
 
     def to_ctrl(self, action: np.ndarray) -> np.ndarray:
         """Rescale a [-1, 1] action to the actuators' ctrlrange."""
-        return self._ctrl_low + (np.asarray(action) + 1.0) * 0.5 * (self._ctrl_high - self._ctrl_low)
+        return self._ctrl_mid + np.asarray(action) * self._ctrl_half
 
     def _simulate(self, action: np.ndarray) -> np.ndarray:
         """Apply the (crippled) action for ``frame_skip`` substeps; return the applied [-1, 1] action."""
-        applied = self.applied_action(action)
-        self.data.ctrl[:] = self.to_ctrl(applied)
+        applied = action * self.cripple_mask  # action is float64 [nu] (base.step)
+        self.data.ctrl[:] = self._ctrl_mid + applied * self._ctrl_half
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         return applied
 
@@ -124,6 +126,7 @@ class MujocoConfoundedEnv(ConfoundedEnv):
         else:
             qvel = self.init_qvel + self.np_random.uniform(-c, c, size=self.model.nv)
         self.set_state(qpos, qvel)
+        self.episode_start_state = (qpos, qvel)  # (qpos, qvel) the episode started from (bench replays)
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
