@@ -50,7 +50,7 @@ def envs(as_json: bool = typer.Option(False, "--json", help="Print JSON instead 
             fmt = lambda vals: ", ".join(f"{v:g}" for v in vals)  # noqa: E731
             head = (f"{r['id']} ({r['alias']})", str(r["obs_dim"]), str(r["act_dim"]), str(r["max_episode_steps"])) if i == 0 else ("",) * 4
             table.add_row(*head, name, fmt(r["splits"]["train"][name]), fmt(r["splits"]["test"][name]))
-    Console().print(table)
+    Console(width=None if sys.stdout.isatty() else 200).print(table)
 
 
 @app.command()

@@ -170,13 +170,14 @@ def _prepare_run_dir(cfg: C.RunConfig, run_dir: Path) -> None:
     wanted = C.to_dict(cfg)
     if path.exists():
         saved = C.to_dict(load_run_config(run_dir))
-        diff = _config_diff(saved, wanted)
+        diff = _config_diff({**saved, "iterations": None}, {**wanted, "iterations": None})  # more iterations = extend
         if diff:
             raise RunDirError(
                 f"run directory {str(run_dir)!r} was made with another config (saved vs requested: {'; '.join(diff[:3])})"
             )
-    else:
-        atomic_write_text(path, yaml.safe_dump(wanted, sort_keys=False))
+        if saved == wanted:
+            return
+    atomic_write_text(path, yaml.safe_dump(wanted, sort_keys=False))
 
 
 # ----------------------------------------------------------------------------------------------
