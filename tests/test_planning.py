@@ -280,3 +280,76 @@ def test_random_agent():
     ag.reset([0])
     b = RandomAgent(act_dim=2, num_envs=3, seed=0).act(np.zeros((3, 4)))
     assert np.array_equal(a, b)
+
+
+def test_matmul_precision_restored():
+    from domino.planning import matmul_precision
+
+    before = torch.get_float32_matmul_precision()
+    with matmul_precision("medium"):
+        assert torch.get_float32_matmul_precision() == "medium"
+    assert torch.get_float32_matmul_precision() == before
+    with pytest.raises(ValueError, match="fp32, high, medium"):
+        with matmul_precision("bf16"):
+            pass
+
+
+def test_compile_failure_falls_back_with_warning(monkeypatch):
+    def broken(fn, **kw):
+        def call(*args):
+            raise RuntimeError("no compiler here")
+        return call
+
+    monkeypatch.setattr(torch, "compile", broken)
+    model = LinearHeads(gains=[1.0], offsets=[0.0], context_size=0)
+    cfg = CEMConfig(population=4, horizon=3, iterations=1, elites=1)
+    agent = MPCAgent(model, lambda s, a, s2: s2[..., 0], None, cfg, num_envs=1, act_dim=1, particles=1, compile=True)
+    with pytest.warns(UserWarning, match="falling back to eager"):
+        scores = agent.imagined_returns(np.zeros((1, 1), np.float32), torch.ones(1, 4, 3, 1))
+    assert not agent.compiled and scores.tolist() == [[6.0] * 4]  # 1 + 2 + 3
+
+
+def _tiny_world_model(method: str = "domino"):
+    from domino.envs import get_model_spec
+    from domino.methods import model_config
+    from domino.models.world_model import WorldModel
+
+    cfg = model_config(method, ensemble_size=2, num_heads=3, hidden_size=16, num_layers=2,
+                       weight_decay=(0.0, 0.0, 0.0), encoder_hidden=(16,), history=4)
+    return WorldModel(cfg, 3, 1, get_model_spec(PENDULUM), generator=torch.Generator().manual_seed(0))
+
+
+def test_real_world_model_heads_match_brute_force():
+    wm = _tiny_world_model()
+    assert isinstance(wm, PlanningModel) and wm.context_size == 20
+    cfg = CEMConfig(population=6, horizon=4, iterations=2, elites=2)
+    agent = MPCAgent(wm, get_reward_fn(PENDULUM), None, cfg, num_envs=3, act_dim=1, particles=4, adapt_window=3, seed=0)
+    env_obs = np.random.default_rng(0).normal(size=(6, 3, 3)).astype(np.float32)  # [T, B, o]
+    ctxs, trans = [], []
+    for k in range(5):
+        a = agent.act(env_obs[k])
+        assert a.shape == (3, 1) and np.abs(a).max() <= 1.0
+        ctxs.append(agent.last_context.clone())
+        agent.observe(env_obs[k], a, env_obs[k + 1])
+        trans.append((env_obs[k], a, env_obs[k + 1]))
+    # brute force: per env, per head, per member, the last 3 transitions with the context of their step
+    err = np.zeros((3, 3))
+    with torch.no_grad():
+        for b in range(3):
+            for h in range(3):
+                for k in range(2, 5):
+                    s, a, s2 = (torch.as_tensor(x[b]).view(1, 1, 1, -1).expand(2, 1, 1, -1) for x in trans[k])
+                    mean, _ = wm.predict(s, a, ctxs[k][b : b + 1], torch.tensor([h]))
+                    err[b, h] += ((mean[:, 0, 0] - s2[:, 0, 0]) ** 2).mean().item() / 3
+    assert np.allclose(agent.head_errors().numpy(), err, rtol=1e-4, atol=1e-6)
+    agent.act(env_obs[5])
+    assert agent.last_heads.tolist() == err.argmin(1).tolist()
+
+
+def test_vanilla_world_model_plans():
+    wm = _tiny_world_model("vanilla")
+    assert wm.context_size == 0
+    cfg = CEMConfig(population=6, horizon=4, iterations=2, elites=2)
+    agent = MPCAgent(wm, get_reward_fn(PENDULUM), None, cfg, num_envs=2, act_dim=1, particles=2)
+    a = agent.act(np.zeros((2, 3), np.float32))
+    assert a.shape == (2, 1) and agent.last_context.shape == (2, 0)

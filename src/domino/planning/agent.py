@@ -42,17 +42,36 @@ HEAD_SELECTIONS = ("adaptive", "average")
 PRECISIONS = {"fp32": "highest", "high": "high", "medium": "medium"}
 
 
+def _backend_precisions() -> dict[tuple[str, str], str]:
+    """The new-API fp32 precisions ("ieee", "tf32", "bf16", ...) of the matmul backends present."""
+    out = {}
+    for backend in ("mkldnn", "cuda"):
+        mod = getattr(torch.backends, backend, None)
+        matmul = getattr(mod, "matmul", None)
+        if matmul is not None and hasattr(matmul, "fp32_precision"):
+            out[(backend, "matmul")] = matmul.fp32_precision
+    return out
+
+
 @contextlib.contextmanager
 def matmul_precision(precision: str) -> Iterator[None]:
     """Set ``torch.set_float32_matmul_precision`` for the block ('fp32' | 'high' | 'medium'), then restore it."""
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
-    old = torch.get_float32_matmul_precision()
+    try:
+        old: str | None = torch.get_float32_matmul_precision()
+    except RuntimeError:  # the caller mixed the legacy and the per-backend APIs: restore per backend
+        old = None
+    saved = _backend_precisions()
     torch.set_float32_matmul_precision(PRECISIONS[precision])
     try:
         yield
     finally:
-        torch.set_float32_matmul_precision(old)
+        if old is not None:
+            torch.set_float32_matmul_precision(old)
+        else:
+            for (backend, op), value in saved.items():
+                setattr(getattr(getattr(torch.backends, backend), op), "fp32_precision", value)
 
 
 def _model_device(model: object) -> torch.device:
@@ -230,12 +249,18 @@ class MPCAgent:
             return None
         heads = torch.zeros(b, dtype=torch.long, device=self.device)
         if h > 1 and bool((self._r_count > 0).any()):
-            heads = torch.where(self._r_count > 0, self.head_errors().argmin(dim=1), heads)
+            heads = torch.where(self._r_count > 0, self._head_errors().argmin(dim=1), heads)
         self.last_heads = heads.cpu().numpy()
         return heads
 
     def head_errors(self) -> torch.Tensor:
         """MSE [B, H] of each head's predicted mean over each env's recent real transitions (member-averaged)."""
+        if self.obs_dim is None:
+            raise ValueError("no transitions observed yet")
+        with torch.inference_mode():
+            return self._head_errors()
+
+    def _head_errors(self) -> torch.Tensor:
         b, h, n, e = self.num_envs, int(self.model.num_heads), self.adapt_window, int(self.model.ensemble_size)
         o, a, c = self.obs_dim, self.act_dim, self._r_ctx.shape[-1]
         rows = b * h * n  # one row per (env, head, transition): each with its own context

@@ -2,22 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import torch
 
-try:  # the shared container of (Δs, a) history windows
-    from domino.data import History
-except ImportError:  # pragma: no cover - only while domino.data is not there yet
-
-    @dataclass
-    class History:  # type: ignore[no-redef]
-        """The H_past (Δs, a) pairs before t (stand-in with the fields of ``domino.data.History``)."""
-
-        delta: torch.Tensor  # [..., Hp, o]
-        act: torch.Tensor  # [..., Hp, a]
-        mask: torch.Tensor  # [..., Hp] 1 = real pair, 0 = padding (oldest end)
+from domino.data import History  # the (Δs, a) history windows [..., Hp, .]
 
 
 @runtime_checkable
