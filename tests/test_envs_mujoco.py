@@ -174,7 +174,7 @@ def test_recompute_constants_false_differs_at_mass_not_one(env_id: str) -> None:
 
     np.testing.assert_array_equal(rollout(1.0, True), rollout(1.0, False))
     gap = np.abs(rollout(1.5, True) - rollout(1.5, False)).max()
-    assert gap > 1e-8  # measured (20 steps, max |Δ(qpos, qvel)|): see the report for values per robot
+    assert gap > 1e-2  # measured max |Δ(qpos, qvel)| over 20 steps: 0.17 (Hopper) to 4.8 (HalfCheetah)
 
 
 def test_recompute_constants_false_keeps_nominal_constants() -> None:
@@ -366,3 +366,13 @@ def test_env_benchmark_rows() -> None:
     assert len(table) == len(rows) + 2 and table[0].startswith("| env |")
     with pytest.raises(ValueError, match="steps"):
         run(steps=0)
+
+
+def test_cheetah_compiles_quietly(tmp_path, monkeypatch, capfd) -> None:
+    """No settotalmass deprecation spam (stderr, MUJOCO_LOG.TXT); the warning handler is restored."""
+    monkeypatch.chdir(tmp_path)
+    before = mujoco.get_mju_user_warning()
+    gym.make("domino/CrippledHalfCheetah-m-d-v0").reset(seed=0)
+    assert mujoco.get_mju_user_warning() is before
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert "settotalmass" not in capfd.readouterr().err

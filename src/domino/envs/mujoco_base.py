@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, Sequence
 
@@ -15,6 +16,34 @@ from domino.envs.base import ConfoundedEnv
 
 ASSETS = Path(__file__).resolve().parent / "assets"
 GYM_ASSETS = Path(os.path.dirname(gymnasium.__file__)) / "envs" / "mujoco" / "assets"
+
+
+_KNOWN_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+
+
+def load_model(path: str | os.PathLike) -> mujoco.MjModel:
+    """Compile an XML, silencing MuJoCo's deprecation warning for ``settotalmass``.
+
+    Gymnasium's half-cheetah (and so the PETS one) uses ``settotalmass``; MuJoCo warns on every
+    compile and appends to ``MUJOCO_LOG.TXT`` in the working directory. Rewriting the XML without
+    it changes masses by 1 ulp (and breaks bit-for-bit parity with Gymnasium), so the warning is
+    filtered here instead; any other warning is passed on (to a user handler, else ``warnings``).
+    """
+    previous = mujoco.get_mju_user_warning()
+
+    def handler(msg: str) -> None:
+        if any(msg.startswith(w) for w in _KNOWN_WARNINGS):
+            return
+        if previous is not None:
+            previous(msg)
+        else:
+            warnings.warn(f"MuJoCo: {msg}", RuntimeWarning, stacklevel=3)
+
+    mujoco.set_mju_user_warning(handler)
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def asset_path(name: str) -> Path:
@@ -58,7 +87,7 @@ class MujocoConfoundedEnv(ConfoundedEnv):
     ) -> None:
         super().__init__(split=split, confounders=confounders, fixed=fixed)
         self.recompute_constants = bool(recompute_constants)
-        self.model = mujoco.MjModel.from_xml_path(str(asset_path(self.xml_file)))
+        self.model = load_model(asset_path(self.xml_file))
         self.data = mujoco.MjData(self.model)
         self.init_qpos = self.data.qpos.copy()  # [nq]
         self.init_qvel = self.data.qvel.copy()  # [nv]
