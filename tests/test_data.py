@@ -363,3 +363,27 @@ def test_processing_targets_round_trip_and_angles():
     assert torch.allclose(next_obs_from_target(obs, model_target(obs, nxt, plain), plain), nxt, atol=1e-6)
     with pytest.raises(ValueError, match="outside"):
         model_input_obs(obs, ModelSpec(angle_dims=(9,)))
+
+
+def test_processing_broadcasts_keeps_gradients_and_matches_a_loop():
+    spec = ModelSpec(absolute_target_dims=(0, 3), angle_dims=(2,), dropped_input_dims=(0,))
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randn(4, 5, generator=g)
+    target = torch.randn(3, 4, 5, generator=g, requires_grad=True)
+    nxt = next_obs_from_target(obs, target, spec)  # obs broadcast over the leading member dim
+    assert nxt.shape == (3, 4, 5)
+    for d in range(5):
+        want = target[..., d] if d in (0, 3) else obs[..., d] + target[..., d]
+        assert torch.allclose(nxt[..., d], want)
+    nxt.sum().backward()
+    assert torch.all(target.grad == 1.0)
+    back = model_target(target.detach(), obs, spec)
+    assert torch.allclose(back[..., 0], obs[..., 0].expand(3, 4))
+    assert torch.allclose(back[..., 1], (obs - target.detach())[..., 1])
+    # a contiguous run of kept dims (slice path) and the index path give the same layout as a loop
+    for sp in (ModelSpec(dropped_input_dims=(0,)), spec, ModelSpec(angle_dims=(0, 4))):
+        inp = model_input_obs(obs, sp)
+        keep = [d for d in range(5) if d not in sp.dropped_input_dims and d not in sp.angle_dims]
+        ang = [d for d in sp.angle_dims if d not in sp.dropped_input_dims]
+        want = torch.cat([obs[:, keep], torch.sin(obs[:, ang]), torch.cos(obs[:, ang])], dim=-1)
+        assert inp.shape[-1] == input_obs_dim(5, sp) and torch.allclose(inp, want)

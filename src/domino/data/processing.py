@@ -34,36 +34,62 @@ def input_obs_dim(obs_dim: int, spec: ModelSpec) -> int:
     return len(plain) + 2 * len(angles)
 
 
+_TENSOR_CACHE: dict[tuple, torch.Tensor] = {}
+
+
+def _cached(key: tuple, make) -> torch.Tensor:
+    """A small index/mask tensor built once per (spec, obs_dim, device) (these run inside the planner's loop)."""
+    t = _TENSOR_CACHE.get(key)
+    if t is None:
+        t = _TENSOR_CACHE[key] = make()
+    return t
+
+
 def model_input_obs(obs: torch.Tensor, spec: ModelSpec) -> torch.Tensor:
     """[..., o] -> [..., input_obs_dim]: kept dims in order, then sin(angles), then cos(angles)."""
-    plain, angles = _input_layout(spec, obs.shape[-1])
-    if not angles and len(plain) == obs.shape[-1]:
+    o = obs.shape[-1]
+    plain, angles = _input_layout(spec, o)
+    if not angles and len(plain) == o:
         return obs
-    parts = [obs[..., list(plain)]] if plain else []
+    parts = []
+    if plain:
+        if plain == tuple(range(plain[0], plain[0] + len(plain))):  # a contiguous run: a slice, no gather
+            parts.append(obs[..., plain[0] : plain[0] + len(plain)])
+        else:
+            idx = _cached(("plain", spec, o, obs.device), lambda: torch.tensor(plain, device=obs.device))
+            parts.append(obs.index_select(-1, idx))
     if angles:
-        a = obs[..., list(angles)]
+        idx = _cached(("angle", spec, o, obs.device), lambda: torch.tensor(angles, device=obs.device))
+        a = obs.index_select(-1, idx)
         parts += [torch.sin(a), torch.cos(a)]
     return torch.cat(parts, dim=-1)
 
 
-def _absolute_mask(spec: ModelSpec, obs: torch.Tensor) -> torch.Tensor | None:
+def _absolute_index(spec: ModelSpec, obs: torch.Tensor) -> torch.Tensor | None:
     if not spec.absolute_target_dims:
         return None
-    _check_dims(spec, obs.shape[-1])
-    mask = torch.zeros(obs.shape[-1], dtype=torch.bool, device=obs.device)
-    mask[list(spec.absolute_target_dims)] = True
-    return mask
+    o = obs.shape[-1]
+
+    def make() -> torch.Tensor:
+        _check_dims(spec, o)
+        return torch.tensor(sorted(set(spec.absolute_target_dims)), device=obs.device)
+
+    return _cached(("absolute", spec, o, obs.device), make)
 
 
 def model_target(obs: torch.Tensor, next_obs: torch.Tensor, spec: ModelSpec) -> torch.Tensor:
     """[..., o]: Δs = next_obs - obs, except ``absolute_target_dims`` which take the next value."""
     delta = next_obs - obs
-    mask = _absolute_mask(spec, obs)
-    return delta if mask is None else torch.where(mask, next_obs, delta)
+    idx = _absolute_index(spec, obs)
+    if idx is None:
+        return delta
+    return delta.index_copy(-1, idx, next_obs.index_select(-1, idx).expand(*delta.shape[:-1], idx.numel()))
 
 
 def next_obs_from_target(obs: torch.Tensor, target: torch.Tensor, spec: ModelSpec) -> torch.Tensor:
     """Inverse of ``model_target``: [..., o] next observation."""
     nxt = obs + target
-    mask = _absolute_mask(spec, obs)
-    return nxt if mask is None else torch.where(mask, target, nxt)
+    idx = _absolute_index(spec, obs)
+    if idx is None:
+        return nxt
+    return nxt.index_copy(-1, idx, target.index_select(-1, idx).expand(*nxt.shape[:-1], idx.numel()))
