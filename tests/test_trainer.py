@@ -1,0 +1,191 @@
+"""Trainer: reproducibility, save/load, NaN errors, multiple choice, bootstrap, one-step error vs brute force."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from domino.data import Episode, TrajectoryStore, history_from_arrays
+from domino.envs.registry import ModelSpec
+from domino.methods import model_config
+from domino.training.trainer import Trainer
+
+OBS, ACT = 4, 2
+SPEC = ModelSpec(absolute_target_dims=(3,))
+TINY = dict(
+    hidden_size=16, num_layers=2, weight_decay=(1e-5, 2e-5, 3e-5), encoder_hidden=(16, 16, 8), history=4, future=3,
+    ensemble_size=2, batch_size=32, lr=1e-3, num_negatives=3, segment_length=5, context_dim=3,
+)
+
+
+def synthetic_store(num_envs: int = 3, episodes: int = 2, T: int = 25, seed: int = 0) -> TrajectoryStore:
+    """Nonlinear toy dynamics whose action gain k depends on the environment."""
+    rng = np.random.default_rng(seed)
+    W = rng.normal(size=(OBS, OBS)) * 0.5
+    store = TrajectoryStore()
+    for v in range(num_envs):
+        k = 0.5 + v
+        for _ in range(episodes):
+            s = rng.normal(size=OBS)
+            obs, act = [s], []
+            for _ in range(T):
+                a = rng.uniform(-1, 1, ACT)
+                s = s + 0.1 * np.tanh(W @ s) + 0.2 * k * np.concatenate([a, a])
+                obs.append(s)
+                act.append(a)
+            store.add(Episode(np.array(obs, np.float32), np.array(act, np.float32), np.zeros(T, np.float32),
+                              f"k={k}", {"k": k}))
+    return store
+
+
+def _trainer(method: str, seed: int = 0, **kw) -> Trainer:
+    return Trainer(model_config(method, **{**TINY, **kw}), OBS, ACT, SPEC, seed=seed)
+
+
+@pytest.mark.parametrize("method", ["vanilla", "cadm", "tmcl", "mino", "domino"])
+def test_losses_reported_and_reproducible(method: str) -> None:
+    store = synthetic_store()
+    runs = []
+    for _ in range(2):
+        tr = _trainer(method, seed=3)
+        hist = tr.train(store, epochs=2) + tr.train(store, epochs=1)
+        runs.append((hist, tr.world_model.state_dict()))
+    (h1, s1), (h2, s2) = runs
+    assert h1 == h2  # same seed -> identical per-epoch losses
+    assert all(torch.equal(s1[k], s2[k]) for k in s1)
+    keys = set(h1[0])
+    assert {"loss_pred", "loss_weight_decay", "loss_logvar_bound", "loss_total"} <= keys
+    assert ("loss_backward" in keys) == (method == "cadm")
+    assert ("loss_nce" in keys and "nce_bound_traj" in keys) == (method in ("mino", "domino"))
+    assert ("nce_cross" in keys) == (method == "domino")
+    assert len(h1) == 3 and all(math.isfinite(v) for h in h1 for v in h.values())
+    if "nce_bound_traj" in keys:  # InfoNCE bound never above log K
+        assert all(h["nce_bound_traj"] <= 2 * math.log(TINY["num_negatives"] + 1) + 1e-6 for h in h1)
+    other = _trainer(method, seed=4).train(store, epochs=2)
+    assert other[0]["loss_pred"] != h1[0]["loss_pred"]
+
+
+def test_training_reduces_prediction_loss() -> None:
+    store = synthetic_store()
+    tr = _trainer("tmcl")
+    hist = tr.train(store, epochs=30)
+    assert hist[-1]["loss_pred"] < hist[0]["loss_pred"] - 0.5
+
+
+def test_save_load_round_trip(tmp_path) -> None:
+    store = synthetic_store()
+    tr = _trainer("domino", seed=1)
+    tr.train(store, epochs=1)
+    path = tmp_path / "trainer.pt"
+    tr.save(path)
+    back = Trainer.load(path)
+    assert back.train_calls == 1 and back.steps_done == tr.steps_done
+    hist = history_from_arrays(store.episodes[0].obs, store.episodes[0].act, 6, TINY["history"])
+    hist = type(hist)(hist.delta[None], hist.act[None], hist.mask[None])
+    obs, act = torch.randn(2, 1, 5, OBS), torch.rand(2, 1, 5, ACT)
+    for head in (None, torch.tensor([2])):
+        m1, s1 = tr.world_model.predict(obs, act, tr.world_model.encode(hist), head)
+        m2, s2 = back.world_model.predict(obs, act, back.world_model.encode(hist), head)
+        assert torch.equal(m1, m2) and torch.equal(s1, s2)
+    k1 = list(tr.world_model.momentum.key.parameters())
+    k2 = list(back.world_model.momentum.key.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(k1, k2))
+    # continued training is identical (optimiser moments, RNG, warm-up counter all restored)
+    assert tr.train(store, epochs=2) == back.train(store, epochs=2)
+    assert not list(tmp_path.glob("*.tmp"))
+    with pytest.raises(ValueError, match="config differs"):
+        _trainer("domino", seed=1, lr=5e-4).load_state_dict(tr.state_dict())
+
+
+def test_nan_raises_floating_point_error() -> None:
+    store = synthetic_store()
+    store.episodes[1].obs[5, 0] = np.nan
+    tr = _trainer("tmcl")
+    with pytest.raises(FloatingPointError, match=r"loss_pred is nan at epoch 1"):
+        tr.train(store, epochs=2)
+
+
+def test_multiple_choice_trains_only_assigned_head() -> None:
+    store = synthetic_store()
+    tr = _trainer("tmcl", weight_decay=(0.0, 0.0, 0.0), logvar_bound_coef=0.0)
+    from domino.data import WindowSampler
+
+    batch = WindowSampler(store, 4, 3, np.random.default_rng(0)).sample(16)
+    boot = torch.ones(2, 16)
+    out_w = tr.world_model.forward_model.out_weight
+    before = out_w.detach().clone()
+    tr._step(batch, boot, torch.ones(16, 3, dtype=torch.long), None)  # everything assigned to head 1
+    g = out_w.grad  # [E, H, K, 2o]
+    assert float(g[:, 1].abs().sum()) > 0
+    assert float(g[:, 0].abs().sum()) == 0 and float(g[:, 2].abs().sum()) == 0
+    tr.optimizer.zero_grad()
+    tr._step(batch, boot, None, None)  # warm-up: every head
+    assert all(float(out_w.grad[:, h].abs().sum()) > 0 for h in range(3))
+    assert not torch.equal(before, out_w.detach())
+    # the epoch's assignment: one head per 5-step segment
+    head = tr._head_of_window(store)
+    assert head.shape == (store.num_steps,)
+    seg = head.view(len(store), -1, 5)  # T = 25 -> 5 segments per episode
+    assert bool((seg == seg[..., :1]).all()) and int(head.max()) < 3
+
+
+def test_bootstrap_counts() -> None:
+    tr = _trainer("vanilla", ensemble_size=4)
+    counts = tr._bootstrap(500)
+    assert counts.shape == (4, 500)
+    assert torch.equal(counts.sum(1), torch.full((4,), 500.0))
+    assert 0.55 < float((counts > 0).float().mean()) < 0.70  # 1 - 1/e ≈ 0.632 of windows drawn
+    assert not torch.equal(counts[0], counts[1])
+    assert torch.equal(_trainer("vanilla", ensemble_size=4, bootstrap=False)._bootstrap(7), torch.ones(4, 7))
+
+
+def test_momentum_encoder_follows_query_during_training() -> None:
+    tr = _trainer("domino", momentum=0.5)
+    wm = tr.world_model
+    key0 = [p.clone() for p in wm.momentum.key.parameters()]
+    tr.train(synthetic_store(), epochs=1)
+    moved = [float((p - q).abs().max()) for p, q in zip(wm.momentum.key.parameters(), key0)]
+    assert max(moved) > 0
+    assert any(not torch.equal(k, q) for k, q in zip(wm.momentum.key.parameters(), wm.encoder.parameters()))
+
+
+def _brute_force_error(tr: Trainer, store: TrajectoryStore, window: int = 10) -> float:
+    """Per-episode, per-step loop: predict every head, pick the head causally, average squared errors."""
+    wm, errs = tr.world_model, []
+    for ep in store.episodes:
+        per_head = []
+        for t in range(ep.act.shape[0]):
+            h = history_from_arrays(ep.obs, ep.act, t, wm.history)
+            ctx = wm.encode(type(h)(h.delta[None], h.act[None], h.mask[None]))
+            obs = torch.from_numpy(ep.obs[t]).expand(wm.ensemble_size, 1, 1, OBS)
+            act = torch.from_numpy(ep.act[t]).expand(wm.ensemble_size, 1, 1, ACT)
+            row = []
+            for k in range(wm.num_heads):
+                mean, _ = wm.predict(obs, act, ctx, torch.tensor([k]))
+                row.append(float(((mean.mean(0)[0, 0] - torch.from_numpy(ep.obs[t + 1])) ** 2).mean()))
+            per_head.append(row)
+        e = np.array(per_head, dtype=np.float64)  # [T, H]
+        for t in range(len(e)):
+            past = e[max(0, t - window) : t].sum(0) if t else np.zeros(e.shape[1])
+            errs.append(e[t, int(np.argmin(past))])
+    return float(np.mean(errs))
+
+
+@pytest.mark.parametrize("method", ["vanilla", "tmcl"])
+def test_one_step_error_equals_brute_force(method: str) -> None:
+    store = synthetic_store(num_envs=2, episodes=1, T=15)
+    tr = _trainer(method)
+    tr.train(store, epochs=2)
+    with torch.no_grad():
+        ref = _brute_force_error(tr, store, window=4)
+    assert tr.one_step_error(store, head_window=4) == pytest.approx(ref, rel=1e-4)
+
+
+def test_contexts_of_store() -> None:
+    store = synthetic_store()
+    ctx, env = _trainer("domino").contexts(store)
+    assert ctx.shape == (store.num_steps, 2 * 3) and env.shape == (store.num_steps,)
+    assert torch.equal(torch.unique(env), torch.arange(3))
