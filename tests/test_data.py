@@ -387,3 +387,53 @@ def test_processing_broadcasts_keeps_gradients_and_matches_a_loop():
         ang = [d for d in sp.angle_dims if d not in sp.dropped_input_dims]
         want = torch.cat([obs[:, keep], torch.sin(obs[:, ang]), torch.cos(obs[:, ang])], dim=-1)
         assert inp.shape[-1] == input_obs_dim(5, sp) and torch.allclose(inp, want)
+
+
+def test_contrastive_records_sources_and_can_avoid_the_anchor_episode():
+    store = _signed_store(num_envs=5, eps_per_env=3, seed=4)
+    store.add(Episode(np.arange(8, dtype=np.float32)[:, None] * np.ones((1, O), np.float32) * 6,
+                      np.zeros((7, A), np.float32), np.zeros(7, np.float32), "v5", {}))  # env v5 has one episode only
+    env_of_ep = torch.from_numpy(store.env_index_per_episode())
+    for other in (False, True):
+        cs = ContrastiveSampler(store, num_negatives=6, generator=np.random.default_rng(5), positive_other_episode=other)
+        same = 0
+        for _ in range(20):
+            b = cs.sample(64)
+            # the recorded sources agree with the env labels and with the windows themselves
+            assert torch.equal(env_of_ep[b.positive_episode], b.positive_env)
+            assert torch.equal(env_of_ep[b.negative_episode], b.negative_env)
+            lengths = torch.tensor([ep.length for ep in store.episodes])
+            assert torch.all(b.positive_t <= lengths[b.positive_episode]) and torch.all(b.negative_t >= 0)
+            for r in range(0, 64, 16):  # the histories at the recorded sources, via an independent path
+                h = history_from_arrays(store.episodes[b.positive_episode[r]].obs, store.episodes[b.positive_episode[r]].act,
+                                        int(b.positive_t[r]), 10)
+                assert torch.equal(h.delta, b.positive.delta[r]) and torch.equal(h.mask, b.positive.mask[r])
+            multi = b.anchor_env != 5
+            same_ep = b.positive_episode == b.anchor_episode
+            if other:
+                assert not torch.any(same_ep & multi)  # another episode whenever the env has several
+                assert torch.all(same_ep[~multi])  # the only episode otherwise
+            same += int((same_ep & multi).sum())
+        if not other:
+            assert same > 0  # the default may reuse the anchor's episode (1 in 3 here)
+
+
+def test_sampling_is_reproducible_from_the_seed_and_batches_move():
+    from domino.utils import seed_everything
+
+    store = _signed_store(num_envs=3, eps_per_env=2)
+    draws = []
+    for _ in range(2):
+        seed_everything(7)  # unseeded samplers take their stream from the global seed
+        ws, cs = WindowSampler(store), ContrastiveSampler(store, num_negatives=4)
+        draws.append((ws.sample(32), cs.sample(32)))
+    (w1, c1), (w2, c2) = draws
+    assert torch.equal(w1.t, w2.t) and torch.equal(w1.episode, w2.episode)
+    assert torch.equal(c1.negatives.delta, c2.negatives.delta)
+    moved = w1.to("cpu")
+    assert torch.equal(moved.obs, w1.obs) and torch.equal(c1.to("cpu").negatives.mask, c1.negatives.mask)
+    # History views reshape over leading dims, e.g. [E*B] -> [E, B]
+    h = c1.negatives.reshape(32 * 4)
+    assert h.delta.shape == (128, 10, O) and torch.equal(h.reshape(32, 4).act, c1.negatives.act)
+    assert torch.equal(c1.anchor[3].mask, c1.anchor.mask[3])
+    assert c1.anchor.features().shape == (32, 10, O + A)

@@ -79,6 +79,12 @@ class ContrastiveBatch:
     anchor_env: torch.Tensor  # [B] long
     positive_env: torch.Tensor  # [B] long
     negative_env: torch.Tensor  # [B, K-1] long
+    anchor_episode: torch.Tensor  # [B] long (where each window came from: episode index and its t)
+    anchor_t: torch.Tensor  # [B] long
+    positive_episode: torch.Tensor  # [B] long
+    positive_t: torch.Tensor  # [B] long
+    negative_episode: torch.Tensor  # [B, K-1] long
+    negative_t: torch.Tensor  # [B, K-1] long
 
     def to(self, device: torch.device | str) -> "ContrastiveBatch":
         out = {f.name: getattr(self, f.name).to(device) for f in fields(self)}
@@ -145,6 +151,8 @@ class _FlatData:
         counts = np.bincount(self.env_of_episode, minlength=self.num_envs)
         self.env_count = counts.astype(np.int64)  # [V]
         self.env_first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)  # [V]
+        self.rank_in_env = np.empty(self.num_episodes, dtype=np.int64)  # [E] position of each episode in its env
+        self.rank_in_env[self.env_order] = np.arange(self.num_episodes) - self.env_first[self.env_of_episode[self.env_order]]
 
     def _idx(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a, dtype=np.int64)).to(self.device)
@@ -174,6 +182,14 @@ class _FlatData:
     def random_episode_of_env(self, env: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A uniformly drawn episode of each given env index (any shape)."""
         pick = (rng.random(env.shape) * self.env_count[env]).astype(np.int64)
+        return self.env_order[self.env_first[env] + pick]
+
+    def random_other_episode_of_env(self, episode: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Another episode of each given episode's env, uniformly (the episode itself if it is its env's only one)."""
+        env = self.env_of_episode[episode]
+        count = self.env_count[env]
+        pick = (rng.random(episode.shape) * np.maximum(count - 1, 1)).astype(np.int64)
+        pick = np.where(count > 1, pick + (pick >= self.rank_in_env[episode]), 0)
         return self.env_order[self.env_first[env] + pick]
 
     def random_t(self, episode: np.ndarray, history: int, rng: np.random.Generator) -> np.ndarray:
@@ -278,6 +294,8 @@ class ContrastiveSampler:
     Env-grouped by construction (the released code's bug 1 drew both at random). Anchors of ``sample``:
     env uniform, then episode uniform in it, then t uniform with a full history window where possible;
     positives and negatives are drawn the same way (negative envs uniform over the other envs).
+    ``positive_other_episode``: draw the positive from a different episode of the same env_key when
+    the env has more than one (default: any episode of it, the anchor's own included, as in Algorithm 1).
     """
 
     def __init__(
@@ -287,6 +305,7 @@ class ContrastiveSampler:
         num_negatives: int = 15,
         generator: np.random.Generator | None = None,
         device: torch.device | str = "cpu",
+        positive_other_episode: bool = False,
     ) -> None:
         if history < 1:
             raise ValueError(f"history must be >= 1, got {history}")
@@ -295,6 +314,7 @@ class ContrastiveSampler:
         self.store = store
         self.history = history
         self.num_negatives = num_negatives
+        self.positive_other_episode = positive_other_episode
         self.rng = _default_rng(generator)
         self._view = _StoreView(store, device, history)
         self._check()
@@ -321,7 +341,10 @@ class ContrastiveSampler:
             raise ValueError("t out of range: history windows end at t in 0..T_e")
         rng = self.rng
         anchor_env = flat.env_of_episode[episode]  # [B]
-        pos_ep = flat.random_episode_of_env(anchor_env, rng)
+        if self.positive_other_episode:
+            pos_ep = flat.random_other_episode_of_env(episode, rng)
+        else:
+            pos_ep = flat.random_episode_of_env(anchor_env, rng)
         pos_t = flat.random_t(pos_ep, self.history, rng)
         # negative envs uniform over the other V-1 envs: draw r in [0, V-2], skip the anchor's env
         r = rng.integers(0, flat.num_envs - 1, size=(episode.size, self.num_negatives))  # [B, K-1]
@@ -335,6 +358,12 @@ class ContrastiveSampler:
             anchor_env=flat._idx(anchor_env),
             positive_env=flat._idx(flat.env_of_episode[pos_ep]),
             negative_env=flat._idx(flat.env_of_episode[neg_ep]),
+            anchor_episode=flat._idx(episode),
+            anchor_t=flat._idx(t),
+            positive_episode=flat._idx(pos_ep),
+            positive_t=flat._idx(pos_t),
+            negative_episode=flat._idx(neg_ep),
+            negative_t=flat._idx(neg_t),
         )
 
     def sample(self, batch_size: int) -> ContrastiveBatch:
