@@ -199,6 +199,13 @@ class _FlatData:
         return lo + (rng.random(episode.shape) * (T - lo + 1)).astype(np.int64)
 
 
+def _as_index(x) -> np.ndarray:
+    """Episode / time indices (numpy, list or torch on any device) as a flat int64 array."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.int64).reshape(-1)
+
+
 def _default_rng(generator: np.random.Generator | None) -> np.random.Generator:
     # tie an unseeded sampler to domino.utils.seed_everything (which seeds NumPy's global RNG)
     return generator if generator is not None else np.random.default_rng(np.random.randint(0, 2**31 - 1))
@@ -245,10 +252,9 @@ class WindowSampler:
         return self._view.flat.num_windows
 
     def gather(self, episode: np.ndarray, t: np.ndarray) -> WindowBatch:
-        """The windows at the given (episode [B], t [B]), t in 0..T_e-1 (deterministic)."""
+        """The windows at the given (episode [B], t [B]) (numpy or torch), t in 0..T_e-1 (deterministic)."""
         flat = self._view.flat
-        episode = np.asarray(episode, dtype=np.int64).reshape(-1)
-        t = np.asarray(t, dtype=np.int64).reshape(-1)
+        episode, t = _as_index(episode), _as_index(t)
         if episode.shape != t.shape:
             raise ValueError(f"episode and t must have the same length, got {episode.shape} and {t.shape}")
         if episode.size and (episode.min() < 0 or episode.max() >= flat.num_episodes):
@@ -331,8 +337,7 @@ class ContrastiveSampler:
     def sample_for(self, episode: np.ndarray, t: np.ndarray) -> ContrastiveBatch:
         """Positives and negatives for the anchor windows at (episode [B], t [B]) (e.g. a WindowBatch's rows)."""
         flat = self._check()
-        episode = np.asarray(episode.cpu() if isinstance(episode, torch.Tensor) else episode, dtype=np.int64).reshape(-1)
-        t = np.asarray(t.cpu() if isinstance(t, torch.Tensor) else t, dtype=np.int64).reshape(-1)
+        episode, t = _as_index(episode), _as_index(t)
         if episode.shape != t.shape:
             raise ValueError(f"episode and t must have the same length, got {episode.shape} and {t.shape}")
         if episode.size and (episode.min() < 0 or episode.max() >= flat.num_episodes):
