@@ -339,3 +339,21 @@ def test_multiple_choice_only_assigned_head_gets_gradient():
     assert weighted.item() == pytest.approx((per_head[0, 2] + per_head[5, 2]).item() / 2)
     with pytest.raises(ValueError, match="assignment heads"):
         multiple_choice_loss(per_head.detach(), torch.tensor([3, 0, 0, 0, 0, 0]))
+
+
+def test_cross_floor_stops_pushing_below_the_floor():
+    g = torch.Generator().manual_seed(5)
+    n, B, K, D = 2, 6, 5, 4
+    q = torch.randn(n, B, D, generator=g, requires_grad=True)
+    p, neg = torch.randn(n, B, D, generator=g), torch.randn(n, B, K - 1, D, generator=g)
+    plain, terms = decomposed_nce_loss(q, p, neg)
+    very_high = decomposed_nce_loss(q, p, neg, cross_floor=1e6)[0]  # every cross term clamped to the floor
+    off = ~torch.eye(n, dtype=torch.bool)
+    assert very_high.item() == pytest.approx((-terms["mi_traj_sum"] + 1e6 * n * (n - 1)).item(), rel=1e-6)
+    very_low = decomposed_nce_loss(q, p, neg, cross_floor=-1e6)[0]  # never active
+    assert very_low.item() == pytest.approx(plain.item(), rel=1e-6)
+    # floor 0: only the positive cross estimates contribute
+    floor0, t0 = decomposed_nce_loss(q, p, neg, cross_floor=0.0)
+    want = -(t0["mi_traj_sum"] - t0["mi_cross"][off].clamp_min(0).sum())
+    assert floor0.item() == pytest.approx(want.item(), rel=1e-5, abs=1e-5)
+    assert t0["l_nce"].item() == pytest.approx(-plain.item(), rel=1e-6)  # reported terms are unclamped

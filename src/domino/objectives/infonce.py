@@ -68,6 +68,7 @@ def decomposed_nce_loss(
     tau_cross: float = 0.1,
     normalize: bool = True,
     cross_positive: torch.Tensor | None = None,
+    cross_floor: float | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Loss to MINIMISE, −L_NCE, with L_NCE = Σ_i I_NCE(c_i; T) − Σ_j Σ_{i≠j} I_NCE(c_i; c_j) (Algorithm 1).
 
@@ -81,6 +82,10 @@ def decomposed_nce_loss(
       positive window (or of ``cross_positive`` [N, B, D] if given, e.g. the key encoder on the anchor
       window itself), negatives c_j of the negative windows. It estimates how much c_i tells about the
       environment's c_j; minimising it pushes c_i away from the same-env c_j, towards other envs' c_j.
+
+    ``cross_floor`` (default None = the paper's plain form): minimise max(I_NCE(c_i; c_j), floor) instead,
+    e.g. floor 0: an estimate below 0 (c_i anti-aligned with the same env's c_j) still carries information
+    about c_j, and without a floor the objective keeps pushing towards it. Reported terms are unclamped.
 
     With N = 1 the cross sum is empty and the loss is MINO's: ``info_nce(c_1) - log K``.
     Returns (loss, terms) with detached terms: ``mi_traj`` [N], ``mi_cross`` [N, N] (zero diagonal),
@@ -120,12 +125,13 @@ def decomposed_nce_loss(
     off = 1 - eye
     mi_traj = torch.diagonal(bounds)  # [N]
     mi_cross = bounds * off  # [N, N]
-    l_nce = mi_traj.sum() - mi_cross.sum()
+    cross_opt = mi_cross if cross_floor is None else torch.clamp(bounds, min=cross_floor) * off
+    l_nce = mi_traj.sum() - cross_opt.sum()
     terms = {
         "mi_traj": mi_traj.detach(),
         "mi_cross": mi_cross.detach(),
         "mi_traj_sum": mi_traj.sum().detach(),
         "mi_cross_sum": mi_cross.sum().detach(),
-        "l_nce": l_nce.detach(),
+        "l_nce": (mi_traj.sum() - mi_cross.sum()).detach(),
     }
     return -l_nce, terms
