@@ -437,3 +437,11 @@ def test_sampling_is_reproducible_from_the_seed_and_batches_move():
     assert h.delta.shape == (128, 10, O) and torch.equal(h.reshape(32, 4).act, c1.negatives.act)
     assert torch.equal(c1.anchor[3].mask, c1.anchor.mask[3])
     assert c1.anchor.features().shape == (32, 10, O + A)
+
+
+def test_save_rewrites_an_episode_file_that_was_deleted(tmp_path):
+    store = _store(lengths=(3, 4, 5))
+    store.save(tmp_path)
+    (tmp_path / "episode_000001.npz").unlink()
+    store.save(tmp_path)
+    _assert_same(store, TrajectoryStore.load(tmp_path))

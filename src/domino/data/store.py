@@ -89,7 +89,6 @@ class TrajectoryStore:
         self.num_steps: int = 0
         self._env_keys: list[str] = []
         self._by_env: dict[str, list[int]] = {}
-        self._saved: dict[str, set[int]] = {}  # resolved directory -> episode indices known on disk
         for ep in episodes or []:
             self.add(ep)
 
@@ -140,17 +139,14 @@ class TrajectoryStore:
         return np.array([lookup[ep.env_key] for ep in self.episodes], dtype=np.int64)
 
     def save(self, directory: str | os.PathLike) -> None:
-        """Write episodes not yet on disk, each atomically, as ``directory/episode_000123.npz``."""
+        """Write the episodes whose file is not in ``directory`` yet, each atomically, as ``episode_000123.npz``."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        saved = self._saved.setdefault(str(directory.resolve()), set())
+        on_disk = {p.name for p in directory.iterdir()}  # one listing, not a stat per episode
         for i, ep in enumerate(self.episodes):
-            if i in saved:
-                continue
-            path = directory / f"episode_{i:06d}.npz"
-            if not path.exists():
-                atomic_write_bytes(path, ep.to_bytes())
-            saved.add(i)
+            name = f"episode_{i:06d}.npz"
+            if name not in on_disk:
+                atomic_write_bytes(directory / name, ep.to_bytes())
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> "TrajectoryStore":
@@ -171,7 +167,6 @@ class TrajectoryStore:
                 store.add(Episode.from_file(path))
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
                 raise ValueError(f"corrupt episode file {path}: {e}") from e
-        store._saved[str(directory.resolve())] = set(indices)
         return store
 
     def split(self, holdout_fraction: float, generator: np.random.Generator) -> tuple["TrajectoryStore", "TrajectoryStore"]:
