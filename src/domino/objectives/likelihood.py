@@ -12,7 +12,10 @@ _LOG_2PI = math.log(2 * math.pi)
 def gaussian_nll(
     mean: torch.Tensor, logvar: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """Per-sample −log N(target; mean, exp(logvar)) averaged over D: [..., D] -> [...]; masked samples are 0."""
+    """Per-sample −log N(target; mean, exp(logvar)) averaged over D: [..., D] -> [...].
+
+    ``mask`` (broadcastable to [...], 1 = real, 0 = padding) zeroes the padded samples, even if their inputs are nan.
+    """
     if mean.shape != target.shape or logvar.shape != target.shape:
         raise ValueError(
             f"gaussian_nll wants equal shapes, got mean {tuple(mean.shape)}, logvar {tuple(logvar.shape)}, target {tuple(target.shape)}"
