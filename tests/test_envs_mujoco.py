@@ -196,7 +196,7 @@ CRIPPLED = [("domino/CrippledAnt-m-d-v0", "leg", k) for k in range(4)] + [
 def test_crippled_actuators_have_no_effect(env_id: str, name: str, k: int) -> None:
     env = make(env_id, **{name: float(k)})
     dead = np.asarray(env.crippled_actuators)
-    expected = [2 * k, 2 * k + 1] if name == "leg" else [k]
+    expected = {0: [2, 3], 1: [4, 5], 2: [6, 7], 3: [0, 1]}[k] if name == "leg" else [k]  # release mapping
     np.testing.assert_array_equal(dead, expected)
     rng = np.random.default_rng(k)
     qpos, qvel = env.init_qpos.copy(), rng.normal(0, 0.1, env.model.nv)
@@ -212,10 +212,11 @@ def test_crippled_actuators_have_no_effect(env_id: str, name: str, k: int) -> No
 
 
 def test_ant_leg_k_is_its_hip_and_ankle() -> None:
-    env = make("domino/Ant-m-d-v0")
-    names = [mujoco.mj_id2name(env.model, mujoco.mjtObj.mjOBJ_JOINT, env.model.actuator_trnid[i, 0]) for i in range(8)]
-    legs = [tuple(names[2 * k : 2 * k + 2]) for k in range(4)]
-    assert legs == [("hip_4", "ankle_4"), ("hip_1", "ankle_1"), ("hip_2", "ankle_2"), ("hip_3", "ankle_3")]
+    for k in range(4):
+        env = make("domino/CrippledAnt-m-d-v0", leg=float(k))
+        joints = [env.model.actuator_trnid[i, 0] for i in env.crippled_actuators]
+        names = [mujoco.mj_id2name(env.model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joints]
+        assert names == [f"hip_{k + 1}", f"ankle_{k + 1}"]
 
 
 def test_cheetah_appendix_level_splits() -> None:
@@ -259,11 +260,23 @@ def test_shrink_crippled_leg_option() -> None:
     env = gym.make("domino/CrippledAnt-m-d-v0", fixed={**NOMINAL, "leg": 2.0}, shrink_crippled_leg=True).unwrapped
     env.reset(seed=0)
     changed = np.flatnonzero(np.any(env.model.geom_size != plain.model.geom_size, axis=1))
-    name = mujoco.mj_id2name(env.model, mujoco.mjtObj.mjOBJ_GEOM, int(changed[0]))
-    assert changed.size == 1 and name == "right_ankle_geom"  # leg 2 = hip_2/ankle_2
-    np.testing.assert_allclose(env.model.geom_size[changed, 1], plain.model.geom_size[changed, 1] * 0.5)
-    env.reset(seed=1, options=None)  # geometry restored before re-applying at every reset
-    np.testing.assert_allclose(env.model.geom_size[changed, 1], plain.model.geom_size[changed, 1] * 0.5)
+    names = [mujoco.mj_id2name(env.model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in changed]
+    assert names == ["back_leg_geom", "third_ankle_geom"]  # leg 2 = hip_3/ankle_3
+    np.testing.assert_allclose(env.model.geom_size[changed, :2], plain.model.geom_size[changed, :2] * 0.5)
+    np.testing.assert_array_equal(env.model.geom_pos[changed[1]], plain.model.geom_pos[changed[0]])
+    # geometry matters only once the leg touches the floor (inertias are unchanged): roll out 30 steps
+    acts = np.random.default_rng(0).uniform(-1, 1, (30, 8))
+    ends = []
+    for e in (env, plain):
+        e.set_state(plain.init_qpos, np.zeros(plain.model.nv))
+        for a in acts:
+            e.step(a)
+        ends.append(e.state_vector())
+    assert np.abs(ends[0] - ends[1]).max() > 1e-3
+    env2 = gym.make("domino/CrippledAnt-m-d-v0", fixed={**NOMINAL, "leg": -1.0}, shrink_crippled_leg=True).unwrapped
+    env2.reset(seed=0)  # nothing crippled: geometry as compiled
+    np.testing.assert_array_equal(env2.model.geom_size, plain.model.geom_size)
+    np.testing.assert_array_equal(env2.model.geom_pos, plain.model.geom_pos)
 
 
 # -- 4. observations, controls and rewards ------------------------------------------------------------

@@ -150,12 +150,13 @@ class SlimHumanoidEnv(MujocoConfoundedEnv):
 class CrippledAntEnv(AntEnv):
     """Crippled ant (m, d, leg): obs = [qpos, qvel, torso rotation (9), torso position (3)] (41); r = Δx_torso/dt + 0.05.
 
-    Leg k zeroes actuators 2k and 2k+1 of the applied action (the XML's actuator order: leg 0 =
-    hip_4/ankle_4 (right back), 1 = hip_1/ankle_1 (front left), 2 = hip_2/ankle_2 (front right),
-    3 = hip_3/ankle_3 (back)). ``leg = -1`` cripples nothing. ``shrink_crippled_leg=True`` also
-    halves the length of the crippled leg's ankle (foot) capsule, keeping its knee end in place
-    (after learning_to_adapt's geometry change; geometry only, inertias stay as compiled). Torso pose comes from the free joint's qpos
-    (exact, unlike ``data.xpos``, which lags one substep after ``mj_step``).
+    Leg k zeroes the actuators of joints ``hip_{k+1}`` and ``ankle_{k+1}`` in the applied action
+    (the release's mapping: 0 = front left → actuators 2, 3; 1 = front right → 4, 5; 2 = back
+    left → 6, 7; 3 = back right → 0, 1). ``leg = -1`` cripples nothing. ``shrink_crippled_leg=True``
+    also applies learning_to_adapt's geometry change: the crippled leg's thigh and ankle capsules
+    get half their radius and half-length, the ankle capsule moves to the thigh capsule's local
+    position, and both turn red (geometry only: inertias stay as compiled). Torso pose comes from
+    the free joint's qpos (exact, unlike ``data.xpos``, which lags one substep after ``mj_step``).
     """
 
     obs_dim = 41
@@ -182,13 +183,17 @@ class CrippledAntEnv(AntEnv):
         self.shrink_crippled_leg = bool(shrink_crippled_leg)
         self._geom_size0 = self.model.geom_size.copy()
         self._geom_pos0 = self.model.geom_pos.copy()
-        self._leg_geoms = [self._geoms_of_actuator(2 * k + 1) for k in range(4)]  # the ankle (foot) geoms
-        self._rot = np.empty(9)
-
-    def _geoms_of_actuator(self, act_id: int) -> np.ndarray:
-        """Ids of the geoms on the body moved by actuator ``act_id``'s joint."""
-        body = self.model.jnt_bodyid[self.model.actuator_trnid[act_id, 0]]
-        return np.flatnonzero(self.model.geom_bodyid == body)
+        self._geom_rgba0 = self.model.geom_rgba.copy()
+        m = self.model
+        joint_of_actuator = list(m.actuator_trnid[:, 0])
+        self._leg_actuators: list[list[int]] = []
+        self._leg_geoms: list[tuple[int, int]] = []  # (thigh capsule, ankle capsule)
+        self._rot = np.empty(9)  # torso rotation matrix buffer
+        for k in range(4):
+            joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{j}_{k + 1}") for j in ("hip", "ankle")]
+            self._leg_actuators.append([joint_of_actuator.index(j) for j in joints])
+            bodies = [m.jnt_bodyid[j] for j in joints]
+            self._leg_geoms.append(tuple(int(np.flatnonzero(m.geom_bodyid == b)[0]) for b in bodies))
 
     def _apply_confounders(self, values: dict[str, float]) -> None:
         super()._apply_confounders(values)
@@ -196,12 +201,14 @@ class CrippledAntEnv(AntEnv):
         self.cripple_mask = np.ones(self.model.nu)
         self.model.geom_size[:] = self._geom_size0
         self.model.geom_pos[:] = self._geom_pos0
+        self.model.geom_rgba[:] = self._geom_rgba0
         if leg >= 0:
-            self.cripple_mask[2 * leg : 2 * leg + 2] = 0.0
+            self.cripple_mask[self._leg_actuators[leg]] = 0.0
             if self.shrink_crippled_leg:
-                g = self._leg_geoms[leg]
-                self.model.geom_size[g, 1] *= 0.5  # capsule half-length
-                self.model.geom_pos[g] *= 0.5  # keep the end at the joint
+                thigh, ankle = self._leg_geoms[leg]
+                self.model.geom_size[[thigh, ankle], :2] *= 0.5
+                self.model.geom_pos[ankle] = self._geom_pos0[thigh]
+                self.model.geom_rgba[[thigh, ankle], :3] = (1.0, 0.0, 0.0)
         self.crippled_actuators = tuple(np.flatnonzero(self.cripple_mask == 0.0).tolist())
 
     def _get_obs(self) -> np.ndarray:

@@ -112,7 +112,7 @@ class MujocoConfoundedEnv(ConfoundedEnv):
             mujoco.mj_setConst(self.model, self.data)
 
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Set joint positions/velocities (as Gymnasium's ``MujocoEnv.set_state``) and run ``mj_forward``."""
+        """Set joint positions/velocities and run ``mj_forward`` (as Gymnasium, plus a cleared solver warm start)."""
         qpos, qvel = np.asarray(qpos, dtype=np.float64), np.asarray(qvel, dtype=np.float64)
         if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
             raise ValueError(
@@ -122,6 +122,7 @@ class MujocoConfoundedEnv(ConfoundedEnv):
         self.data.qpos[:] = qpos
         self.data.qvel[:] = qvel
         self.data.act[:] = 0.0
+        self.data.qacc_warmstart[:] = 0.0  # so the next state is a function of (qpos, qvel, action) alone
         mujoco.mj_forward(self.model, self.data)
         self._on_set_state()
 
