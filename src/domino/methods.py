@@ -9,6 +9,7 @@ from typing import Any
 METHODS: tuple[str, ...] = ("vanilla", "cadm", "tmcl", "mino", "domino")
 
 NCE_KINDS = ("none", "infonce", "decomposed")
+CROSS_MODES = ("clamp", "paper")
 
 METHOD_TABLE = """\
 | method | context encoder | contexts fed to the model | prediction heads | losses |
@@ -17,7 +18,7 @@ METHOD_TABLE = """\
 | `cadm` | MLP, trained by prediction loss only | 1 × `context_dim` | 1 | NLL forward + 0.5 · NLL backward (predict s_t from s_{t+1}, a_t, c) |
 | `tmcl` | MLP, trained by prediction loss only | 1 × `context_dim` | H = 3 | multiple-choice NLL (10-step segments → argmin head; warm-up: all heads) |
 | `mino` | MLP + momentum key copy | 1 entangled × (N · `context_dim`) | H = 3 | T-MCL loss + InfoNCE(c; T) (τ = 0.004) |
-| `domino` | MLP + momentum key copy, N linear heads | N × `context_dim` (disentangled) | H = 3 | T-MCL loss + decomposed NCE: Σ_i I(c_i; T) (τ = 0.004) − Σ_{i≠j} I(c_i; c_j) (τ = 0.1) |
+| `domino` | MLP + momentum key copy, N linear heads | N × `context_dim` (disentangled) | H = 3 | T-MCL loss + decomposed NCE: Σ_i I(c_i; T) (τ = 0.004) − Σ_{i≠j} max(I(c_i; c_j), 0) (τ = 0.1; `cross_mi=paper`: unclamped) |
 
 All methods share the probabilistic ensemble (E = 5 members, 4 × 200 SiLU, soft-bounded
 log-variance, per-layer L2), the normalisers, the (Δs, a) history window (H_past = 10) and the
@@ -51,6 +52,10 @@ class ModelConfig:
     tau_traj: float = 0.004  # I(c_i; T) (appendix D.3)
     tau_cross: float = 0.1  # I(c_i; c_j) (appendix D.3)
     num_negatives: int = 15  # K - 1
+    # "paper": minimise Σ_{i≠j} I_NCE(c_i; c_j) as written (Algorithm 1); it is unbounded below (the bound
+    # goes negative by anti-aligning c_i with the same-env c_j, which re-entangles them and swamps the
+    # I(c_i; T) terms). "clamp": minimise Σ max(I_NCE(c_i; c_j), 0), i.e. push each estimate down to "no MI".
+    cross_mi: str = "clamp"
     segment_length: int = 10  # T-MCL segments
     # optimisation (appendix D.1)
     lr: float = 1e-4
@@ -124,6 +129,8 @@ class ModelConfig:
             )
         if any(w < 0 for w in self.weight_decay):
             raise ValueError("model.weight_decay values must be >= 0")
+        if self.cross_mi not in CROSS_MODES:
+            raise ValueError(f"model.cross_mi must be one of {', '.join(CROSS_MODES)}, got {self.cross_mi!r}")
         if not 0.0 <= self.momentum <= 1.0:
             raise ValueError(f"model.momentum must be in [0, 1], got {self.momentum}")
         for name in ("lr", "tau_traj", "tau_cross"):
