@@ -353,3 +353,27 @@ def test_vanilla_world_model_plans():
     agent = MPCAgent(wm, get_reward_fn(PENDULUM), None, cfg, num_envs=2, act_dim=1, particles=2)
     a = agent.act(np.zeros((2, 3), np.float32))
     assert a.shape == (2, 1) and agent.last_context.shape == (2, 0)
+
+
+def test_planning_bench_small():
+    from domino.bench.planning import _agent, _world_model, elite_agreement, flops_per_row, format_table, run
+
+    over = dict(hidden_size=8, num_layers=2, weight_decay=(0.0, 0.0, 0.0), ensemble_size=2)
+    res = run(population=6, horizon=3, iterations=2, particles=4, num_envs=(1, 2), compile_modes=(False,),
+              model_overrides=over, threads=1)
+    wm = _world_model(0, **over).model
+    # HalfCheetah model input: 18 obs − dropped x-velocity − root angle + (sin, cos) = 18, + 6 actions → 8 → 8 → 2·18
+    assert flops_per_row(wm) == 2 * (24 * 8 + 8 * 8 + 8 * 36) == res["flops_per_row"]
+    assert [(r["num_envs"], r["precision"]) for r in res["rows"]] == [(1, "fp32"), (1, "medium"), (2, "fp32"), (2, "medium")]
+    for r in res["rows"]:
+        assert r["gflop_per_env"] == pytest.approx(res["flops_per_row"] * 6 * 4 * 3 * 2 / 1e9)
+        assert r["ms_per_plan"] > 0 and r["floor_ms"] > 0 and r["ratio_to_floor"] == pytest.approx(r["ms_per_plan"] / r["floor_ms"])
+    assert 0.0 <= res["elite_agreement"]["shared_elite_fraction"] <= 1.0
+    assert "ratio" in format_table(res)
+    # the same candidates and noise at the same precision give identical elites
+    from domino.planning import CEMConfig
+
+    setup = _world_model(0, **over)
+    cem = CEMConfig(population=6, horizon=3, iterations=1, elites=2)
+    same = elite_agreement(_agent(setup, cem, 2, 4, "fp32", False, 0), np.zeros((2, 18), np.float32), cem, 0, "fp32")
+    assert same["shared_elite_fraction"] == 1.0 and same["max_rel_return_diff"] == 0.0

@@ -302,7 +302,7 @@ class MPCAgent:
             b, p, t, a = actions.shape
             r = p * pe  # row j·pe + k = particle k (of this member) of candidate j
             acts = actions.permute(2, 0, 1, 3).unsqueeze(3).expand(t, b, p, pe, a).reshape(t, b, r, a)
-            s = obs[None, :, None, :].expand(e, b, r, obs.shape[-1])  # [E, B, R, o]
+            s = obs[None, :, None, :].expand(e, b, r, obs.shape[-1]).contiguous()  # [E, B, R, o]; one compiled graph
             ret = torch.zeros(e, b, r, device=obs.device)
             alive = torch.ones(e, b, r, dtype=torch.bool, device=obs.device)
             zero = torch.zeros((), device=obs.device)
