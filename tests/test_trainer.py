@@ -23,8 +23,8 @@ TINY = dict(
 
 def synthetic_store(num_envs: int = 3, episodes: int = 2, T: int = 25, seed: int = 0) -> TrajectoryStore:
     """Nonlinear toy dynamics whose action gain k depends on the environment."""
+    W = np.random.default_rng(1234).normal(size=(OBS, OBS)) * 0.5  # the same dynamics for every seed
     rng = np.random.default_rng(seed)
-    W = rng.normal(size=(OBS, OBS)) * 0.5
     store = TrajectoryStore()
     for v in range(num_envs):
         k = 0.5 + v
@@ -204,3 +204,33 @@ def test_clamped_decomposed_matches_objective_terms() -> None:
     clamped = float(terms["mi_cross"].clamp_min(0).sum())
     assert float(loss) == pytest.approx(-(float(terms["mi_traj_sum"]) - clamped), abs=1e-4)
     assert float(ref_loss) == pytest.approx(-(float(terms["mi_traj_sum"]) - float(terms["mi_cross_sum"])), abs=1e-4)
+
+
+def _centroid_accuracy(tr: Trainer, train: TrajectoryStore, test: TrajectoryStore) -> float:
+    """Nearest-centroid env classifier: centroids of the train contexts, accuracy on the held-out contexts."""
+    ctr, etr = tr.contexts(train)
+    cte, ete = tr.contexts(test)
+    keys_tr, keys_te = train.env_keys(), test.env_keys()
+    ete = torch.tensor([keys_tr.index(keys_te[int(e)]) for e in ete])  # same env ids in both stores
+    cent = torch.stack([ctr[etr == v].mean(0) for v in range(len(keys_tr))])
+    return float((torch.cdist(cte, cent).argmin(1) == ete).float().mean())
+
+
+def test_learning_check_synthetic() -> None:
+    """Fast variant of the learning check on toy dynamics with an env-dependent action gain (4 envs).
+
+    Measured (1 core, seed 0): held-out one-step error vanilla 0.0177, tmcl 0.0047, domino 0.0044;
+    nearest-centroid accuracy of DOMINO's contexts 0.61 (chance 0.25).
+    """
+    train = synthetic_store(num_envs=4, episodes=6, T=40, seed=0)
+    test = synthetic_store(num_envs=4, episodes=2, T=40, seed=1)
+    err, acc = {}, 0.0
+    for method in ("vanilla", "tmcl", "domino"):
+        tr = _trainer(method, hidden_size=32, batch_size=64)
+        tr.train(train, epochs=3)  # multiple-choice warm-up
+        tr.train(train, epochs=20)
+        err[method] = tr.one_step_error(test)
+        if method == "domino":
+            acc = _centroid_accuracy(tr, train, test)
+    assert err["tmcl"] < 0.5 * err["vanilla"] and err["domino"] < 0.5 * err["vanilla"], err
+    assert acc > 0.45, acc  # chance 0.25
