@@ -13,7 +13,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--quick", action="store_true", help="1 CEM iteration instead of 5")
     p.add_argument("--num-envs", type=int, nargs="+", default=[1, 10])
-    p.add_argument("--precisions", nargs="+", default=["fp32", "medium"], choices=["fp32", "high", "medium"])
+    p.add_argument("--precisions", nargs="+", default=["fp32", "medium", "bf16"], choices=["fp32", "high", "medium", "bf16"])
     p.add_argument("--no-compile", action="store_true", help="eager only")
     p.add_argument("--particles", type=int, default=20)
     p.add_argument("--iterations", type=int, default=None, help="CEM iterations (default 5; 1 with --quick)")

@@ -289,8 +289,10 @@ def test_matmul_precision_restored():
     with matmul_precision("medium"):
         assert torch.get_float32_matmul_precision() == "medium"
     assert torch.get_float32_matmul_precision() == before
-    with pytest.raises(ValueError, match="fp32, high, medium"):
-        with matmul_precision("bf16"):
+    with matmul_precision("bf16"):  # bf16 = autocast in the imagined step; matmuls stay fp32
+        assert torch.get_float32_matmul_precision() == "highest"
+    with pytest.raises(ValueError, match="fp32, high, medium, bf16"):
+        with matmul_precision("fp8"):
             pass
 
 
@@ -364,11 +366,14 @@ def test_planning_bench_small():
     wm = _world_model(0, **over).model
     # HalfCheetah model input: 18 obs − dropped x-velocity − root angle + (sin, cos) = 18, + 6 actions → 8 → 8 → 2·18
     assert flops_per_row(wm) == 2 * (24 * 8 + 8 * 8 + 8 * 36) == res["flops_per_row"]
-    assert [(r["num_envs"], r["precision"]) for r in res["rows"]] == [(1, "fp32"), (1, "medium"), (2, "fp32"), (2, "medium")]
+    assert [(r["num_envs"], r["precision"]) for r in res["rows"]] == [
+        (b, p) for b in (1, 2) for p in ("fp32", "medium", "bf16")]
     for r in res["rows"]:
         assert r["gflop_per_env"] == pytest.approx(res["flops_per_row"] * 6 * 4 * 3 * 2 / 1e9)
         assert r["ms_per_plan"] > 0 and r["floor_ms"] > 0 and r["ratio_to_floor"] == pytest.approx(r["ms_per_plan"] / r["floor_ms"])
-    assert 0.0 <= res["elite_agreement"]["shared_elite_fraction"] <= 1.0
+    assert [(a["precision"], a["objective"]) for a in res["elite_agreement"]] == [
+        (p, o) for p in ("medium", "bf16") for o in ("reward", "model_only")]
+    assert all(0.0 <= a["shared_elite_fraction"] <= 1.0 for a in res["elite_agreement"])
     assert "ratio" in format_table(res)
     # the same candidates and noise at the same precision give identical elites
     from domino.planning import CEMConfig
@@ -377,3 +382,17 @@ def test_planning_bench_small():
     cem = CEMConfig(population=6, horizon=3, iterations=1, elites=2)
     same = elite_agreement(_agent(setup, cem, 2, 4, "fp32", False, 0), np.zeros((2, 18), np.float32), cem, 0, "fp32")
     assert same["shared_elite_fraction"] == 1.0 and same["max_rel_return_diff"] == 0.0
+
+
+def test_bf16_autocast_scores_close_to_fp32():
+    wm = _tiny_world_model()
+    cfg = CEMConfig(population=16, horizon=5, iterations=1, elites=4)
+    acts = torch.rand(2, 16, 5, 1, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    obs = np.random.default_rng(0).normal(size=(2, 3)).astype(np.float32)
+    out = {}
+    for prec in ("fp32", "bf16"):
+        agent = MPCAgent(wm, lambda s, a, s2: s2[..., 2], None, cfg, num_envs=2, act_dim=1, particles=2,
+                         seed=0, precision=prec)
+        out[prec] = agent.imagined_returns(obs, acts)
+    diff = (out["bf16"] - out["fp32"]).abs().max().item()
+    assert 0.0 < diff < 0.05 * out["fp32"].abs().max().item()  # bf16 really ran, and stayed close

@@ -43,8 +43,8 @@ def _world_model(seed: int, **overrides: Any) -> _Setup:
     g = torch.Generator().manual_seed(seed)
     obs = torch.randn(4096, obs_dim, generator=g)
     act = torch.rand(4096, act_dim, generator=g) * 2 - 1
-    nxt = obs + 0.1 * torch.randn(4096, obs_dim, generator=g)
-    wm.fit_normalizers(obs, act, nxt, nxt - obs)  # realistic scales, so imagined states stay bounded
+    nxt = obs + torch.randn(4096, obs_dim, generator=g)
+    wm.fit_normalizers(obs, act, nxt, nxt - obs)  # O(1) states and steps, as HalfCheetah's, so rewards depend on the model
     wm.eval()
     return _Setup(wm, obs_dim, act_dim, get_reward_fn(ENV_ID))
 
@@ -121,7 +121,7 @@ def run(
     horizon: int = 30,
     model_overrides: dict[str, Any] | None = None,
     num_envs: Sequence[int] = (1, 10),
-    precisions: Sequence[str] = ("fp32", "medium"),
+    precisions: Sequence[str] = ("fp32", "medium", "bf16"),
     compile_modes: Sequence[bool] = (False, True),
     particles: int = 20,
     iterations: int | None = None,
@@ -167,10 +167,14 @@ def run(
                         "gflops_achieved": gflop / (best / 1e3), "warmup_s": warm_s,
                         "warnings": [str(w.message)[:200] for w in caught],
                     })
-        agree_b = min(num_envs)
-        agree = elite_agreement(_agent(setup, cem, agree_b, particles, "fp32", False, seed),
-                                np.random.default_rng(seed + 1).normal(size=(agree_b, setup.obs_dim)).astype(np.float32),
-                                cem, seed)
+        agree_b = max(num_envs)
+        agree_obs = np.random.default_rng(seed + 1).normal(size=(agree_b, setup.obs_dim)).astype(np.float32)
+        model_only = _Setup(setup.model, setup.obs_dim, setup.act_dim, lambda s, a, s2: s2[..., 0])
+        agree = []
+        for other in [p for p in precisions if p != "fp32"]:
+            for name, st in (("reward", setup), ("model_only", model_only)):
+                row = elite_agreement(_agent(st, cem, agree_b, particles, "fp32", False, seed), agree_obs, cem, seed, other)
+                agree.append({"objective": name, **row})
         return {
             "env": ENV_ID, "obs_dim": setup.obs_dim, "act_dim": setup.act_dim, "threads": threads,
             "population": cem.population, "horizon": cem.horizon, "iterations": cem.iterations,
@@ -193,10 +197,10 @@ def format_table(result: dict) -> str:
         lines.append(f"{r['num_envs']:>3} {r['precision']:>9} {mode:>8} {r['ms_per_plan']:>10.1f} "
                      f"{r['ms_per_env_step']:>12.1f} {r['floor_ms']:>10.1f} {r['ratio_to_floor']:>6.2f} "
                      f"{r['gflop_per_env']:>10.1f} {r['gflops_achieved']:>8.1f} {r['warmup_s']:>7.1f}")
-    a = result["elite_agreement"]
-    lines.append(f"elites fp32 vs {a['precision']} (B = {a['num_envs']}, same candidates and noise): "
-                 f"{100 * a['shared_elite_fraction']:.1f}% shared (min {100 * a['min_shared_elite_fraction']:.1f}%), "
-                 f"max rel. return diff {a['max_rel_return_diff']:.1e}")
+    for a in result["elite_agreement"]:
+        lines.append(f"elites fp32 vs {a['precision']:>6} ({a['objective']:>10}, B = {a['num_envs']}, same candidates "
+                     f"and noise): {100 * a['shared_elite_fraction']:.1f}% shared (min "
+                     f"{100 * a['min_shared_elite_fraction']:.1f}%), max rel. return diff {a['max_rel_return_diff']:.1e}")
     if any(r["compile"] and not r["compiled"] for r in result["rows"]):
         lines.append("eager* = compile requested but fell back to eager (see warnings in the JSON)")
     return "\n".join(lines)

@@ -39,7 +39,9 @@ RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 TerminationFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 HEAD_SELECTIONS = ("adaptive", "average")
-PRECISIONS = {"fp32": "highest", "high": "high", "medium": "medium"}
+# precision -> float32 matmul precision while planning; "bf16" keeps fp32 matmuls but runs the model's
+# imagined steps under bfloat16 autocast (on this CPU build, "medium" leaves bmm/mm in fp32: measured)
+PRECISIONS = {"fp32": "highest", "high": "high", "medium": "medium", "bf16": "highest"}
 
 
 def _backend_precisions() -> dict[tuple[str, str], str]:
@@ -55,7 +57,7 @@ def _backend_precisions() -> dict[tuple[str, str], str]:
 
 @contextlib.contextmanager
 def matmul_precision(precision: str) -> Iterator[None]:
-    """Set ``torch.set_float32_matmul_precision`` for the block ('fp32' | 'high' | 'medium'), then restore it."""
+    """Set ``torch.set_float32_matmul_precision`` for the block ('fp32' | 'high' | 'medium' | 'bf16'), then restore it."""
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
     try:
@@ -277,7 +279,12 @@ class MPCAgent:
     def _imagine_step(
         self, s: torch.Tensor, a: torch.Tensor, ctx: torch.Tensor, head: torch.Tensor | None, eps: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        mean, std = self.model.predict(s, a, ctx, head)  # [E, B, R, o]
+        if self.precision == "bf16":
+            with torch.autocast(device_type=s.device.type, dtype=torch.bfloat16):
+                mean, std = self.model.predict(s, a, ctx, head)  # [E, B, R, o]
+            mean, std = mean.float(), std.float()  # the imagined state itself stays fp32
+        else:
+            mean, std = self.model.predict(s, a, ctx, head)  # [E, B, R, o]
         nxt = mean + std * eps
         rew = self.reward_fn(s, a, nxt)  # [E, B, R]
         done = None if self.termination_fn is None else self.termination_fn(s, a, nxt).bool()
