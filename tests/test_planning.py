@@ -396,3 +396,29 @@ def test_bf16_autocast_scores_close_to_fp32():
         out[prec] = agent.imagined_returns(obs, acts)
     diff = (out["bf16"] - out["fp32"]).abs().max().item()
     assert 0.0 < diff < 0.05 * out["fp32"].abs().max().item()  # bf16 really ran, and stayed close
+
+
+def test_agent_warm_starts_from_shifted_plan(monkeypatch):
+    import domino.planning.agent as agent_mod
+
+    seen, real = [], agent_mod.cem_plan
+
+    def spy(objective, init_mean, config, generator=None, lower=-1.0, upper=1.0):
+        seen.append(init_mean.clone())
+        out = real(objective, init_mean, config, generator, lower, upper)
+        seen.append(out.clone())
+        return out
+
+    monkeypatch.setattr(agent_mod, "cem_plan", spy)
+    model = LinearHeads(gains=[1.0], offsets=[0.0], context_size=0)
+    cfg = CEMConfig(population=20, horizon=4, iterations=2, elites=4)
+    agent = MPCAgent(model, lambda s, a, s2: s2[..., 0], None, cfg, num_envs=2, act_dim=1, particles=1)
+    obs = np.zeros((2, 1), np.float32)
+    a0 = agent.act(obs)
+    assert torch.equal(seen[0], torch.zeros(2, 4, 1))
+    assert np.allclose(a0, seen[1][:, 0].numpy())
+    agent.act(obs)
+    assert torch.equal(seen[2], shift_plan(seen[1]))  # previous final mean shifted, tail 0
+    agent.reset([1])
+    agent.act(obs)
+    assert torch.equal(seen[4][0], shift_plan(seen[3])[0]) and torch.equal(seen[4][1], torch.zeros(4, 1))

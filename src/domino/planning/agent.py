@@ -134,6 +134,8 @@ class MPCAgent:
             raise ValueError(f"particles ({particles}) must be a positive multiple of ensemble_size ({e})")
         if adapt_window < 1:
             raise ValueError(f"adapt_window must be >= 1, got {adapt_window}")
+        if not action_low < action_high:
+            raise ValueError(f"need action_low < action_high, got [{action_low}, {action_high}]")
         self.model, self.reward_fn, self.termination_fn = model, reward_fn, termination_fn
         self.cem, self.num_envs, self.act_dim = cem, int(num_envs), int(act_dim)
         self.particles, self.head_selection, self.adapt_window = int(particles), head_selection, int(adapt_window)
@@ -153,7 +155,8 @@ class MPCAgent:
         self.last_heads = np.zeros(self.num_envs, dtype=np.int64)  # −1 = averaged over heads
         self.last_context: torch.Tensor | None = None  # [B, C]
         self._ctx_fresh = False
-        self._plan = torch.zeros(self.num_envs, cem.horizon, self.act_dim, device=self.device)  # [B, T, A]
+        self._plan = torch.full((self.num_envs, cem.horizon, self.act_dim), 0.5 * (self.low + self.high),
+                                device=self.device)  # [B, T, A] warm start
 
     # -- buffers -----------------------------------------------------------------------------
     def _ensure(self, obs_dim: int) -> None:
@@ -185,7 +188,7 @@ class MPCAgent:
         """Forget the history, recent transitions and warm-start plan of these envs (None = all)."""
         m = torch.as_tensor(_index_mask(indices, self.num_envs), device=self.device)
         with torch.inference_mode():  # the buffers are inference tensors
-            self._plan[m] = 0.0
+            self._plan[m] = 0.5 * (self.low + self.high)
             if self.obs_dim is not None:
                 for buf in (self._h_delta, self._h_act, self._h_mask, self._r_obs, self._r_act, self._r_next,
                             self._r_ctx):
@@ -202,7 +205,7 @@ class MPCAgent:
             ctx = self._encode()  # [B, C]
             head = self._select_heads()  # [B] or None
             plan = cem_plan(self._objective(s, ctx, head), self._plan, self.cem, self.generator, self.low, self.high)
-            self._plan = shift_plan(plan)
+            self._plan = shift_plan(plan, fill=0.5 * (self.low + self.high))  # 0 in the [−1, 1] box
             self.last_context, self._ctx_fresh = ctx, True
             action = plan[:, 0].clamp(self.low, self.high).cpu().numpy()
         self.plan_ms = 1e3 * (time.perf_counter() - t0)
