@@ -45,7 +45,7 @@ def test_overrides_keep_types_and_reject_bad_keys():
     bad = {
         "planner.nope=1": "valid planner keys",
         "planner.horizon=1.5": "planner.horizon must be int",
-        "planner.precision=fp16": "fp32, medium",
+        "planner.precision=fp16": "fp32, medium, bf16",
         "model.nope=1": "valid fields",
         "model.num_contexts=0": "num_contexts",
         "model.context_dim=0": "context_dim",

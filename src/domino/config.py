@@ -39,7 +39,7 @@ class PlannerConfig:
     particles: int = 20  # TS-inf: particles / ensemble_size per member
     head_selection: str = "adaptive"  # "adaptive" (appendix D.4) or "average"
     adapt_window: int = 10  # last real transitions used to pick the head
-    precision: str = "fp32"  # "fp32" or "medium" (bf16 matrix units, fp32 activations)
+    precision: str = "fp32"  # "fp32", "medium" (matmul precision hint) or "bf16" (bfloat16 autocast of the imagined step)
     compile: bool = False  # torch.compile the imagined rollout
 
 
@@ -214,7 +214,7 @@ def validate(cfg: RunConfig) -> None:
         raise ConfigError(f"planner.alpha must be in [0, 1), got {cfg.planner.alpha}")
     choices = {
         "planner.head_selection": (cfg.planner.head_selection, ("adaptive", "average")),
-        "planner.precision": (cfg.planner.precision, ("fp32", "medium")),
+        "planner.precision": (cfg.planner.precision, ("fp32", "medium", "bf16")),
         "eval.settings": (cfg.eval.settings, ("grid", "corners")),
         "device": (cfg.device, ("cpu", "cuda")),
     }
@@ -261,3 +261,21 @@ def from_dict(data: Mapping[str, Any]) -> RunConfig:
         raise ConfigError(f"invalid config: {exc}") from exc
     validate(cfg)
     return cfg
+
+
+def preset_table(env: str = "domino/HalfCheetah-m-d-v0", method: str = "domino") -> str:
+    """Markdown: every config value (rows) under every preset (columns), for the README."""
+    presets = ["paper", "reference-code", "fast", "demo", "smoke"]
+    presets += [p for p in list_presets() if p not in presets]
+    flat = {}
+    for name in presets:
+        d = to_dict(build_config(env, method, name))
+        flat[name] = {k: v for k, v in _flatten(d).items() if k not in ("env", "method", "preset", "seed")}
+    keys = list(flat["paper"])
+    fmt = lambda v: "[" + ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v) + "]" if isinstance(v, list) else (f"{v:g}" if isinstance(v, float) else str(v))  # noqa: E731
+    lines = ["| key | " + " | ".join(presets) + " |", "|---|" + "---|" * len(presets)]
+    for key in keys:
+        vals = [fmt(flat[p][key]) for p in presets]
+        cells = [v if i == 0 or v != vals[0] else "·" for i, v in enumerate(vals)]
+        lines.append(f"| `{key}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

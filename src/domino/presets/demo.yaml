@@ -1,7 +1,8 @@
 description: >
-  The README's demo (Pendulum-m-l, about five minutes per method on one CPU core): 6 iterations of
-  4 episodes, a smaller planner (population 64, horizon 15, 3 CEM iterations, 8 elites, 5 particles)
-  and 15 epochs per iteration; evaluation on every test setting (16 for Pendulum) with 1 episode each.
+  The README's demo (Pendulum-m-l, a few minutes per method on one CPU core): 6 iterations of
+  4 episodes, a smaller world model (4 x 64 SiLU instead of 4 x 200) and planner (population 64,
+  horizon 15, 3 CEM iterations, 8 elites, 5 particles), 15 epochs per iteration; evaluation on the
+  4 low/high corner settings of the test split with 1 episode each and 2 train-split episodes.
 iterations: 6
 collect:
   episodes: 4
@@ -13,6 +14,8 @@ planner:
   elites: 8
   particles: 5
 model:
+  hidden_size: 64
   epochs: 15
 eval:
+  settings: corners
   train_episodes: 2
