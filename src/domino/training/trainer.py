@@ -359,7 +359,7 @@ class Trainer:
     @classmethod
     def load(cls, path: str | os.PathLike, device: str = "cpu") -> "Trainer":
         """A Trainer rebuilt from a ``save`` file (config, dims and spec come from the file)."""
-        state = torch.load(path, map_location=device, weights_only=False)
+        state = torch.load(path, map_location=device, weights_only=True)
         config = ModelConfig(**state["config"]).validate()
         spec = ModelSpec(**{k: tuple(v) for k, v in state["model_spec"].items()})
         trainer = cls(config, state["obs_dim"], state["act_dim"], spec, seed=state["seed"], device=device)
