@@ -234,3 +234,76 @@ def test_learning_check_synthetic() -> None:
             acc = _centroid_accuracy(tr, train, test)
     assert err["tmcl"] < 0.5 * err["vanilla"] and err["domino"] < 0.5 * err["vanilla"], err
     assert acc > 0.45, acc  # chance 0.25
+
+
+HALFCHEETAH = "domino/HalfCheetah-m-d-v0"
+CHEETAH_SETTINGS = [(0.75, 0.75), (0.75, 1.25), (1.25, 0.75), (1.25, 1.25), (1.0, 1.0)]  # train-split values
+
+
+def collect_random(env_id: str, settings, episodes: int, T: int, seed: int) -> TrajectoryStore:
+    """Uniform random actions, ``episodes`` episodes of T steps per fixed confounder setting."""
+    import gymnasium as gym
+
+    import domino.envs  # noqa: F401  (registers the env ids)
+
+    store, rng = TrajectoryStore(), np.random.default_rng(seed)
+    for k, (mass, damping) in enumerate(settings):
+        env = gym.make(env_id, fixed={"mass": mass, "damping": damping}, max_episode_steps=T)
+        for e in range(episodes):
+            o, info = env.reset(seed=seed * 1000 + k * 10 + e)
+            obs, act = [o], []
+            for _ in range(T):
+                a = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+                o, _, _, _, info = env.step(a)
+                obs.append(o)
+                act.append(a)
+            store.add(Episode(np.array(obs, np.float32), np.array(act), np.zeros(T, np.float32),
+                              info["env_key"], info["confounders"]))
+        env.close()
+    return store
+
+
+@pytest.mark.slow
+def test_learning_check_halfcheetah() -> None:
+    """HalfCheetah-m-d, 5 train-split settings × 24 random-action episodes of 200 steps; same budget for all.
+
+    Budget: warm-up 5 epochs, then 120 epochs of 25 batches of 256 (E = 2, 4 × 128, lr 1e-3), ~6 min on one core.
+    Measured (seed 0, 1 core): held-out one-step MSE vanilla 0.667, tmcl 0.643, domino 0.632;
+    DOMINO context nearest-centroid accuracy 0.64 (chance 0.20). A perfect (oracle) context reached 0.75 vs
+    vanilla 0.90 at a ~3x smaller budget: the confounders explain only part of the one-step error.
+    """
+    from domino.envs import get_model_spec
+
+    train = collect_random(HALFCHEETAH, CHEETAH_SETTINGS, 24, 200, seed=0)
+    test = collect_random(HALFCHEETAH, CHEETAH_SETTINGS, 1, 200, seed=1)
+    assert len(train.env_keys()) == 5
+    spec = get_model_spec(HALFCHEETAH)
+    err, acc = {}, 0.0
+    for method in ("vanilla", "tmcl", "domino"):
+        cfg = model_config(method, ensemble_size=2, hidden_size=128, lr=1e-3, batch_size=256, max_batches_per_epoch=25)
+        tr = Trainer(cfg, 18, 6, spec, seed=0)
+        tr.train(train, epochs=5)
+        tr.train(train, epochs=120)
+        err[method] = tr.one_step_error(test)
+        if method == "domino":
+            acc = _centroid_accuracy(tr, train, test)
+    assert err["domino"] < err["vanilla"] and err["tmcl"] < err["vanilla"], err
+    assert acc > 0.4, acc  # chance 0.2
+
+
+def test_domino_contexts_identify_halfcheetah_envs() -> None:
+    """Fast HalfCheetah check: after a small budget DOMINO's contexts already separate the 5 settings.
+
+    5 settings × 8 random-action episodes of 200 steps; warm-up 3 epochs + 12 epochs of 20 batches of 128.
+    Measured (seed 0, 1 core, ~8 s): I_NCE(c; T) bound sum -9.43 -> 0.17; centroid accuracy 0.41 (chance 0.20).
+    """
+    from domino.envs import get_model_spec
+
+    train = collect_random(HALFCHEETAH, CHEETAH_SETTINGS, 8, 200, seed=0)
+    test = collect_random(HALFCHEETAH, CHEETAH_SETTINGS, 1, 200, seed=1)
+    cfg = model_config("domino", ensemble_size=1, hidden_size=64, lr=1e-3, batch_size=128, max_batches_per_epoch=20)
+    tr = Trainer(cfg, 18, 6, get_model_spec(HALFCHEETAH), seed=0)
+    hist = tr.train(train, epochs=3) + tr.train(train, epochs=12)
+    assert hist[-1]["nce_bound_traj"] > hist[0]["nce_bound_traj"] + 0.5
+    acc = _centroid_accuracy(tr, train, test)
+    assert acc > 0.3, acc  # chance 0.2
