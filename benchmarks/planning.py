@@ -17,7 +17,7 @@ def main() -> None:
     p.add_argument("--no-compile", action="store_true", help="eager only")
     p.add_argument("--particles", type=int, default=20)
     p.add_argument("--iterations", type=int, default=None, help="CEM iterations (default 5; 1 with --quick)")
-    p.add_argument("--repeats", type=int, default=1, help="timed planning steps per row (best is kept)")
+    p.add_argument("--repeats", type=int, default=2, help="timed planning steps per row (best is kept)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="write the result as JSON here")

@@ -57,7 +57,10 @@ def flops_per_row(model: Any) -> int:
 
 
 def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -> float:
-    """Best-of-``repeats`` ms of ``calls`` bare matmul-chain forwards over [E, rows, in] (same weights)."""
+    """Best-of-``repeats`` ms of ``calls`` bare matmul-chain forwards over [E, rows, in] (same weights).
+
+    ``rows`` is per member (B · population · P/E); "bf16" runs the chain under bfloat16 autocast.
+    """
     ens = model.forward_model
     e = ens.ensemble_size
     w_in = ens.weights[0][:, : ens.in_dim].detach().contiguous()  # [E, in, H]
@@ -65,7 +68,8 @@ def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -
     w_out, b_out = ens.out_weight[:, 0].detach().contiguous(), ens.out_bias[:, 0].detach()  # [E, H, 2o], [E, 1, 2o]
     x = torch.randn(e, rows, ens.in_dim)
     best = float("inf")
-    with torch.inference_mode(), matmul_precision(precision):
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    with torch.inference_mode(), matmul_precision(precision), autocast:
         for _ in range(repeats):
             t0 = time.perf_counter()
             for _ in range(calls):
@@ -125,7 +129,7 @@ def run(
     compile_modes: Sequence[bool] = (False, True),
     particles: int = 20,
     iterations: int | None = None,
-    repeats: int = 1,
+    repeats: int = 2,
     threads: int = 2,
     seed: int = 0,
 ) -> dict:
@@ -142,24 +146,24 @@ def run(
         its = iterations if iterations is not None else (1 if quick else 5)
         cem = CEMConfig(population=population, horizon=horizon, iterations=its, elites=min(50, population))
         fpr = flops_per_row(setup.model)
-        rows_results, floors = [], {}
+        rows_results = []
         for b in num_envs:
             obs = np.random.default_rng(seed).normal(size=(b, setup.obs_dim)).astype(np.float32)
             rows = b * cem.population * particles  # all members: E · B · population · P/E
             calls = cem.horizon * cem.iterations
             gflop = fpr * rows * calls / 1e9
             for prec in precisions:
-                floors[(b, prec)] = _floor_ms(setup.model, rows, calls, prec, repeats)
                 for comp in compile_modes:
                     with warnings.catch_warnings(record=True) as caught:
                         warnings.simplefilter("always")
                         agent = _agent(setup, cem, b, particles, prec, comp, seed)
                         warm_s = _warm_up(agent, obs, cem)
-                        best = float("inf")
-                        for _ in range(repeats):
+                        best, floor = float("inf"), float("inf")
+                        for _ in range(repeats):  # alternate floor and plan, so that load drift hits both
+                            floor = min(floor, _floor_ms(setup.model, rows // setup.model.ensemble_size, calls,
+                                                         prec, 1))
                             agent.act(obs)
                             best = min(best, agent.plan_ms)
-                    floor = floors[(b, prec)]
                     rows_results.append({
                         "num_envs": b, "precision": prec, "compile": comp, "compiled": agent.compiled,
                         "ms_per_plan": best, "ms_per_env_step": best / b, "floor_ms": floor,
