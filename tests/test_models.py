@@ -180,10 +180,10 @@ def test_soft_bounded_logvar_and_regularisers() -> None:
     ens = MultiHeadEnsemble(2, 3, 0, 4, hidden_size=8, num_layers=2, num_heads=2)
     lv = soft_bound_logvar(torch.linspace(-100, 100, 101), ens.min_logvar[:1], ens.max_logvar[:1]).detach()
     assert float(lv.max()) <= 0.5 + 1e-4 and float(lv.min()) >= -10 - 1e-6  # soft: PETS tail e^-10.5
-    assert float(ens.logvar_bound_loss()) == pytest.approx(4 * 0.5 - 4 * -10.0)
+    assert float(ens.logvar_bound_loss().detach()) == pytest.approx(4 * 0.5 - 4 * -10.0)
     decays = (1.0, 2.0, 3.0)
-    ref = sum(d * 0.5 * float((w**2).sum()) for d, w in zip(decays, [*ens.weights, ens.out_weight]))
-    assert float(ens.weight_decay_loss(decays)) == pytest.approx(ref, rel=1e-5)
+    ref = sum(d * 0.5 * float((w.detach() ** 2).sum()) for d, w in zip(decays, [*ens.weights, ens.out_weight]))
+    assert float(ens.weight_decay_loss(decays).detach()) == pytest.approx(ref, rel=1e-5)
     with pytest.raises(ValueError, match="weight-decay"):
         ens.weight_decay_loss((1.0,))
 
