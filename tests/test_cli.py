@@ -60,6 +60,12 @@ def test_train_then_evaluate_json(tmp_path):
     result = json.loads(res.stdout)
     assert result["iteration"] == 0 and len(result["return_by_setting"]) == 4
     assert all(-16.3 * 10 <= v <= 0 for v in result["return_by_setting"].values())
+    res = run("report", str(tmp_path))
+    assert res.exit_code == 0, res.output
+    assert "| vanilla | 1 |" in res.stdout and (tmp_path / "results.md").exists()
+    assert (tmp_path / "domino_Pendulum-m-l-v0_learning_curves.png").stat().st_size > 10_000
+    res = run("report", str(tmp_path / "run" / "buffer"))
+    assert res.exit_code == 2 and "no run directories" in res.stderr
     # a run directory from another config is refused with one line
     res = run("train", "--env", "pendulum-m-l", "--method", "vanilla", "--preset", "smoke", "--out", str(out),
               "--no-progress", "--set", "iterations=1")

@@ -110,6 +110,20 @@ def evaluate(
 
 
 @app.command()
+def report(
+    root: Path = typer.Argument(..., help="A folder of run directories (any depth)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Where results.md and the PNGs go (default: ROOT)."),
+) -> None:
+    """results.md + learning-curve PNGs from run directories, grouped by env and method (mean ± std over seeds)."""
+    try:
+        from domino.experiments.report import report as make_report
+
+        typer.echo(make_report(root, out))
+    except _user_errors() as exc:
+        _fail(exc)
+
+
+@app.command()
 def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="Where the demo's run directories go."),
     env: str = typer.Option("pendulum-m-l", "--env", help="Env of the demo."),
