@@ -307,3 +307,28 @@ def test_domino_contexts_identify_halfcheetah_envs() -> None:
     assert hist[-1]["nce_bound_traj"] > hist[0]["nce_bound_traj"] + 0.5
     acc = _centroid_accuracy(tr, train, test)
     assert acc > 0.3, acc  # chance 0.2
+
+
+def test_gradient_routing_and_progress() -> None:
+    """Algorithm 1: L_NCE reaches the encoder only; the prediction network's gradient is L_pred's alone."""
+    from domino.data import ContrastiveSampler, WindowSampler
+
+    store = synthetic_store()
+    batch = WindowSampler(store, 4, 3, np.random.default_rng(0)).sample(16)
+    grads = []
+    for with_nce in (True, False):
+        tr = _trainer("domino", seed=2)
+        cs = ContrastiveSampler(store, 4, 3, np.random.default_rng(1)) if with_nce else None
+        terms = tr._step(batch, torch.ones(2, 16), None, cs)
+        assert ("loss_nce" in terms) == with_nce
+        wm = tr.world_model
+        grads.append(([p.grad.clone() for p in wm.forward_model.parameters()],
+                      [p.grad.clone() for p in wm.encoder.parameters()]))
+    (model_a, enc_a), (model_b, enc_b) = grads
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(model_a, model_b))
+    assert max(float((a - b).abs().max()) for a, b in zip(enc_a, enc_b)) > 1e-4
+    seen = []
+    tr = _trainer("tmcl")
+    hist = tr.train(store, epochs=3, progress=lambda epoch, losses: seen.append((epoch, losses)))
+    assert [e for e, _ in seen] == [0, 1, 2] and [l for _, l in seen] == hist
+    assert tr.epochs_done == 3 and tr.train_calls == 1
