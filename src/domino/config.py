@@ -9,6 +9,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from domino.planning.cem import CEMConfig
+
 PRESET_DIR = Path(__file__).parent / "presets"
 
 
@@ -27,15 +29,9 @@ class CollectConfig:
 
 
 @dataclass
-class PlannerConfig:
-    """CEM-MPC (appendix D.1: 200 candidates, horizon 30; the rest from the release)."""
+class PlannerConfig(CEMConfig):
+    """CEM-MPC: CEM's values (appendix D.1: 200 candidates, horizon 30; the rest from the release) + the agent's."""
 
-    population: int = 200
-    horizon: int = 30
-    iterations: int = 5
-    elites: int = 50
-    alpha: float = 0.1
-    init_var: float = 0.25
     particles: int = 20  # TS-inf: particles / ensemble_size per member
     head_selection: str = "adaptive"  # "adaptive" (appendix D.4) or "average"
     adapt_window: int = 10  # last real transitions used to pick the head
@@ -257,7 +253,7 @@ def from_dict(data: Mapping[str, Any]) -> RunConfig:
             "eval": EvalConfig(**data.pop("eval", {})),
         }
         cfg = RunConfig(**data, **sections)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise ConfigError(f"invalid config: {exc}") from exc
     validate(cfg)
     return cfg

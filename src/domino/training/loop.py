@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 import torch
 import yaml
@@ -38,7 +39,7 @@ def make_trainer(cfg: C.RunConfig):
     from domino.methods import model_config
     from domino.training.trainer import Trainer
 
-    probe = __import__("gymnasium").make(env_info(cfg.env).id)
+    probe = gym.make(env_info(cfg.env).id)
     obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
     probe.close()
     seed_everything(cfg.seed)
@@ -48,20 +49,14 @@ def make_trainer(cfg: C.RunConfig):
 
 def make_agent(cfg: C.RunConfig, trainer, num_envs: int, seed: int, random: bool = False):
     """CEM-MPC agent on the trainer's world model, or the uniform random agent."""
-    from domino.planning import CEMConfig, MPCAgent, RandomAgent
+    from domino.planning import MPCAgent, RandomAgent
 
-    act_dim = trainer.act_dim if hasattr(trainer, "act_dim") else None
-    if act_dim is None:
-        probe = __import__("gymnasium").make(env_info(cfg.env).id)
-        act_dim = probe.action_space.shape[0]
-        probe.close()
+    act_dim = trainer.world_model.act_dim
     if random:
         return RandomAgent(act_dim=act_dim, num_envs=num_envs, seed=seed)
-    p = cfg.planner
-    cem = CEMConfig(population=p.population, horizon=p.horizon, iterations=p.iterations, elites=p.elites,
-                    alpha=p.alpha, init_var=p.init_var)
+    p = cfg.planner  # a CEMConfig with the agent's options added
     return MPCAgent(
-        trainer.world_model, get_reward_fn(cfg.env), get_termination_fn(cfg.env), cem,
+        trainer.world_model, get_reward_fn(cfg.env), get_termination_fn(cfg.env), p,
         num_envs=num_envs, act_dim=act_dim, particles=p.particles, head_selection=p.head_selection,
         adapt_window=p.adapt_window, seed=seed, precision=p.precision, compile=p.compile,
     )
@@ -103,7 +98,7 @@ def evaluate_agent(cfg: C.RunConfig, trainer, split: str, episodes_per_setting: 
 def _random_train_settings(cfg: C.RunConfig, count: int, seed: int) -> list[dict]:
     from domino.envs.confounders import draw
 
-    env = __import__("gymnasium").make(env_info(cfg.env).id, split="train")
+    env = gym.make(env_info(cfg.env).id, split="train")
     sets = env.unwrapped.confounder_sets
     env.close()
     rng = np.random.default_rng(seed)
