@@ -46,7 +46,10 @@ class ConfoundedEnv(gym.Env):
     # -- gymnasium API ----------------------------------------------------------------------
     @property
     def env_key(self) -> str:
-        return environment_key(self.confounders)
+        """The environment id of the current confounder values (cached per draw: it is in every step's info)."""
+        if getattr(self, "_key_of", None) != self.confounders:
+            self._key_of, self._key = dict(self.confounders), environment_key(self.confounders)
+        return self._key
 
     def _info(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         info = {"confounders": dict(self.confounders), "env_key": self.env_key}
