@@ -41,6 +41,7 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(1, len(CURVES), figsize=(5 * len(CURVES), 3.6))
     for label, dirs in runs.items():
@@ -54,6 +55,7 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
                 ax.fill_between(its, mean - y.std(0), mean + y.std(0), color=line.get_color(), alpha=0.2)
             ax.set_title(name, fontsize=10)
             ax.set_xlabel("iteration")
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             if key == "pred_error_test":
                 ax.set_yscale("log")
     axes[0].legend(fontsize=8)
