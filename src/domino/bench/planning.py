@@ -4,7 +4,8 @@ The FLOOR is the same number of MLP forward passes (T·iterations calls over all
 rows, the same weights and shapes, the same precision) as one bare batched-matmul chain
 (``baddbmm`` + SiLU per layer, one head's output layer), without any planner logic (no sampling,
 normalisation, rewards or CEM refits). The ratio plan / floor in the same run is the number to
-read: the machine is shared, so absolute times are noisy.
+read: the machine is shared, so absolute times are noisy (the process-CPU-time ratio is reported too;
+it is less sensitive to other processes, but counts OpenMP spin-waiting).
 """
 
 from __future__ import annotations
@@ -56,8 +57,8 @@ def flops_per_row(model: Any) -> int:
     return 2 * sum(a * b for a, b in zip(dims[:-1], dims[1:]))
 
 
-def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -> float:
-    """Best-of-``repeats`` ms of ``calls`` bare matmul-chain forwards over [E, rows, in] (same weights).
+def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -> tuple[float, float]:
+    """Best-of-``repeats`` (wall ms, process-CPU ms) of ``calls`` bare matmul-chain forwards over [E, rows, in].
 
     ``rows`` is per member (B · population · P/E); "bf16" runs the chain under bfloat16 autocast.
     """
@@ -67,18 +68,18 @@ def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -
     layers = [(ens.biases[0].detach(), w_in)] + [(b.detach(), w.detach()) for w, b in zip(ens.weights[1:], ens.biases[1:])]
     w_out, b_out = ens.out_weight[:, 0].detach().contiguous(), ens.out_bias[:, 0].detach()  # [E, H, 2o], [E, 1, 2o]
     x = torch.randn(e, rows, ens.in_dim)
-    best = float("inf")
+    best, best_cpu = float("inf"), float("inf")
     autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
     with torch.inference_mode(), matmul_precision(precision), autocast:
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(calls):
                 h = x
                 for b, w in layers:
                     h = F.silu(torch.baddbmm(b, h, w), inplace=True)
                 torch.baddbmm(b_out, h, w_out)
-            best = min(best, time.perf_counter() - t0)
-    return 1e3 * best
+            best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    return 1e3 * best, 1e3 * best_cpu
 
 
 def _agent(setup: _Setup, cem: CEMConfig, num_envs: int, particles: int, precision: str, compile: bool,
@@ -158,16 +159,18 @@ def run(
                         warnings.simplefilter("always")
                         agent = _agent(setup, cem, b, particles, prec, comp, seed)
                         warm_s = _warm_up(agent, obs, cem)
-                        best, floor = float("inf"), float("inf")
+                        best = floor = best_cpu = floor_cpu = float("inf")
                         for _ in range(repeats):  # alternate floor and plan, so that load drift hits both
-                            floor = min(floor, _floor_ms(setup.model, rows // setup.model.ensemble_size, calls,
-                                                         prec, 1))
+                            f_wall, f_cpu = _floor_ms(setup.model, rows // setup.model.ensemble_size, calls, prec, 1)
+                            floor, floor_cpu = min(floor, f_wall), min(floor_cpu, f_cpu)
+                            c0 = time.process_time()
                             agent.act(obs)
-                            best = min(best, agent.plan_ms)
+                            best, best_cpu = min(best, agent.plan_ms), min(best_cpu, 1e3 * (time.process_time() - c0))
                     rows_results.append({
                         "num_envs": b, "precision": prec, "compile": comp, "compiled": agent.compiled,
                         "ms_per_plan": best, "ms_per_env_step": best / b, "floor_ms": floor,
-                        "ratio_to_floor": best / floor, "gflop_per_env": gflop / b,
+                        "ratio_to_floor": best / floor, "cpu_ms_per_plan": best_cpu, "floor_cpu_ms": floor_cpu,
+                        "cpu_ratio_to_floor": best_cpu / floor_cpu, "gflop_per_env": gflop / b,
                         "gflops_achieved": gflop / (best / 1e3), "warmup_s": warm_s,
                         "warnings": [str(w.message)[:200] for w in caught],
                     })
@@ -195,11 +198,12 @@ def format_table(result: dict) -> str:
             f"{result['population']} cand × {result['horizon']} steps × {result['iterations']} it × "
             f"{result['particles']} particles, E {result['ensemble_size']}, {result['threads']} threads")
     lines = [head, f"{'B':>3} {'precision':>9} {'mode':>8} {'ms/plan':>10} {'ms/env-step':>12} {'floor ms':>10} "
-             f"{'ratio':>6} {'GFLOP/env':>10} {'GFLOP/s':>8} {'warm s':>7}"]
+             f"{'ratio':>6} {'cpu ratio':>9} {'GFLOP/env':>10} {'GFLOP/s':>8} {'warm s':>7}"]
     for r in result["rows"]:
         mode = "compiled" if r["compiled"] else ("eager*" if r["compile"] else "eager")
         lines.append(f"{r['num_envs']:>3} {r['precision']:>9} {mode:>8} {r['ms_per_plan']:>10.1f} "
                      f"{r['ms_per_env_step']:>12.1f} {r['floor_ms']:>10.1f} {r['ratio_to_floor']:>6.2f} "
+                     f"{r['cpu_ratio_to_floor']:>9.2f} "
                      f"{r['gflop_per_env']:>10.1f} {r['gflops_achieved']:>8.1f} {r['warmup_s']:>7.1f}")
     for a in result["elite_agreement"]:
         lines.append(f"elites fp32 vs {a['precision']:>6} ({a['objective']:>10}, B = {a['num_envs']}, same candidates "
