@@ -150,11 +150,14 @@ def bench(
     valid = ("envs", "planning")
     if only is not None and only not in valid:
         _fail(ValueError(f"unknown benchmark {only!r}; valid: {', '.join(valid)}"))
+    import importlib
+
+    quick_args = {"envs": {"steps": 300, "repeats": 1}, "planning": {"quick": True}}
     results = {}
     for name in valid:
         if only in (None, name):
-            module = __import__(f"domino.bench.{name}", fromlist=["run", "format_table"])
-            results[name] = module.run(**({"quick": True} if quick else {}))
+            module = importlib.import_module(f"domino.bench.{name}")
+            results[name] = module.run(**(quick_args[name] if quick else {}))
             if not as_json:
                 typer.echo(module.format_table(results[name]))
     if as_json:
