@@ -80,7 +80,7 @@ def evaluate_agent(cfg: C.RunConfig, trainer, split: str, episodes_per_setting: 
     steps = C.episode_length(cfg.eval.episode_length, cfg.env)
     settings = settings if settings is not None else evaluation_settings(cfg.env, split, cfg.eval.settings)
     fixed = [s for s in settings for _ in range(episodes_per_setting)]
-    key = (split, steps, len(fixed))
+    key = (split, steps, tuple(tuple(sorted(f.items())) for f in fixed))  # envs are pinned to their settings
     envs = (envs_cache or {}).get(key) or make_envs(cfg.env, split, len(fixed), steps, fixed)
     if envs_cache is not None:
         envs_cache[key] = envs
