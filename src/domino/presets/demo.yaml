@@ -1,9 +1,9 @@
 description: >
-  The README's demo (Pendulum-m-l, a few minutes per method on one CPU core): 6 iterations of
+  The README's demo (Pendulum-m-l, about six minutes for both methods on 2 CPU cores): 10 iterations of
   4 episodes, a smaller world model (4 x 64 SiLU instead of 4 x 200) and planner (population 64,
   horizon 15, 3 CEM iterations, 8 elites, 5 particles), 15 epochs per iteration; evaluation on the
   4 low/high corner settings of the test split with 1 episode each and 2 train-split episodes.
-iterations: 6
+iterations: 10
 collect:
   episodes: 4
   num_envs: 4
