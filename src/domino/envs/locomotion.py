@@ -35,7 +35,32 @@ def _md_space(train: tuple[float, ...], test: tuple[float, ...]) -> ConfounderSp
 
 
 # -- families --------------------------------------------------------------------------------------
-class HalfCheetahEnv(MujocoConfoundedEnv):
+class _ForwardVelocityEnv(MujocoConfoundedEnv):
+    """obs = [finite-difference root v_x, qpos[qpos_start:], qvel]; r = v_x − ctrl_cost_weight·‖a‖² + alive_bonus.
+
+    ``v_x = (x_after − x_before) / dt`` over the env step; it is 0 right after reset/``set_state`` (PETS).
+    """
+
+    qpos_start: ClassVar[int]
+    ctrl_cost_weight: ClassVar[float]
+    alive_bonus: ClassVar[float] = 0.0
+
+    def _on_set_state(self) -> None:
+        self._vx = 0.0
+
+    def _get_obs(self) -> np.ndarray:
+        return np.concatenate([[self._vx], self.data.qpos[self.qpos_start:], self.data.qvel])
+
+    def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
+        x_before = self.data.qpos[0]
+        applied = self._simulate(action)
+        self._vx = (self.data.qpos[0] - x_before) / self.dt
+        ctrl_cost = self.ctrl_cost_weight * float(applied @ applied)
+        reward = self._vx - ctrl_cost + self.alive_bonus
+        return self._get_obs(), reward, False, {"x_velocity": self._vx, "reward_ctrl": -ctrl_cost}
+
+
+class HalfCheetahEnv(_ForwardVelocityEnv):
     """PETS half-cheetah (m, d): obs = [finite-difference v_x, qpos[1:], qvel] (18); r = v_x − 0.1‖a‖².
 
     ``v_x = (x_after − x_before) / dt`` over the env step; it is 0 right after reset/``set_state``
@@ -48,24 +73,11 @@ class HalfCheetahEnv(MujocoConfoundedEnv):
     reset_noise_scale = 0.1
     qvel_noise = "normal"
     space = _md_space(_MD_TRAIN, _MD_TEST)
-    ctrl_cost_weight: ClassVar[float] = 0.1
-
-    def _on_set_state(self) -> None:
-        self._vx = 0.0
-
-    def _get_obs(self) -> np.ndarray:
-        return np.concatenate([[self._vx], self.data.qpos[1:], self.data.qvel])
-
-    def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
-        x_before = self.data.qpos[0]
-        applied = self._simulate(action)
-        self._vx = (self.data.qpos[0] - x_before) / self.dt
-        ctrl_cost = self.ctrl_cost_weight * float(applied @ applied)
-        reward = self._vx - ctrl_cost
-        return self._get_obs(), reward, False, {"x_velocity": self._vx, "reward_ctrl": -ctrl_cost}
+    qpos_start = 1
+    ctrl_cost_weight = 0.1
 
 
-class AntEnv(MujocoConfoundedEnv):
+class AntEnv(_ForwardVelocityEnv):
     """Ant (m, d): obs = [finite-difference torso v_x, qpos[2:], qvel] (28); r = v_x − 0.005‖a‖² + 0.05.
 
     Damping scales every entry of ``dof_damping`` (dof-indexed; the release sliced it by body
@@ -78,19 +90,9 @@ class AntEnv(MujocoConfoundedEnv):
     reset_noise_scale = 0.1
     qvel_noise = "normal"
     space = _md_space(_MD_TRAIN, _MD_TEST)
-
-    def _on_set_state(self) -> None:
-        self._vx = 0.0
-
-    def _get_obs(self) -> np.ndarray:
-        return np.concatenate([[self._vx], self.data.qpos[2:], self.data.qvel])
-
-    def _step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
-        x_before = self.data.qpos[0]
-        applied = self._simulate(action)
-        self._vx = (self.data.qpos[0] - x_before) / self.dt
-        ctrl_cost = 0.005 * float(applied @ applied)
-        return self._get_obs(), self._vx - ctrl_cost + 0.05, False, {"x_velocity": self._vx}
+    qpos_start = 2
+    ctrl_cost_weight = 0.005
+    alive_bonus = 0.05
 
 
 class HopperEnv(MujocoConfoundedEnv):
