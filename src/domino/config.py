@@ -154,13 +154,14 @@ def build_config(
 ) -> RunConfig:
     """Defaults (the appendix) <- preset <- ``--set`` overrides; validated."""
     from domino.envs import env_info
+    from domino.envs.registry import env_class
 
     info = env_info(env)
     cfg = RunConfig(env=info.id, method=method, preset=preset, seed=seed)
     for key, value in {**load_preset(preset), **(overrides or {})}.items():
         _apply(cfg, key, value)
     # N defaults to the number of confounders of the env (reference-notes §1; appendix E.3 varies it)
-    cfg.model.setdefault("num_contexts", len(_space(info.id).names))
+    cfg.model.setdefault("num_contexts", len(env_class(info.id).space.names))
     validate(cfg)
     cfg.model = resolved_model(cfg)  # config.yaml holds every model value, not just the overrides
     return cfg
@@ -172,15 +173,6 @@ def resolved_model(cfg: RunConfig) -> dict[str, Any]:
 
     full = dataclasses.asdict(model_config(cfg.method, **cfg.model))
     return {k: list(v) if isinstance(v, tuple) else v for k, v in full.items() if k != "method"}
-
-
-def _space(env_id: str):
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    space = env.unwrapped.space
-    env.close()
-    return space
 
 
 def validate(cfg: RunConfig) -> None:

@@ -16,6 +16,9 @@ import yaml
 from domino import config as C
 from domino.data import Episode, TrajectoryStore
 from domino.envs import env_info, get_model_spec, get_reward_fn, get_termination_fn
+from domino.envs.confounders import draw
+from domino.envs.registry import env_class
+from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout
 from domino.utils import append_jsonl, atomic_torch_save, atomic_write_text, seed_everything
 
 
@@ -75,8 +78,6 @@ def evaluate_agent(cfg: C.RunConfig, trainer, split: str, episodes_per_setting: 
                    settings: list[dict] | None = None, on_step: Callable[[int], None] | None = None,
                    envs_cache: dict | None = None) -> EvalResult:
     """Return per setting: every setting of ``split`` × ``episodes_per_setting``, all planned in one batch."""
-    from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout
-
     steps = C.episode_length(cfg.eval.episode_length, cfg.env)
     settings = settings if settings is not None else evaluation_settings(cfg.env, split, cfg.eval.settings)
     fixed = [s for s in settings for _ in range(episodes_per_setting)]
@@ -96,11 +97,8 @@ def evaluate_agent(cfg: C.RunConfig, trainer, split: str, episodes_per_setting: 
 
 
 def _random_train_settings(cfg: C.RunConfig, count: int, seed: int) -> list[dict]:
-    from domino.envs.confounders import draw
-
-    env = gym.make(env_info(cfg.env).id, split="train")
-    sets = env.unwrapped.confounder_sets
-    env.close()
+    """``count`` confounder draws from the train split (the train-split evaluation episodes)."""
+    sets = env_class(cfg.env).space.resolve("train")
     rng = np.random.default_rng(seed)
     return [draw(sets, rng) for _ in range(count)]
 
@@ -180,8 +178,6 @@ def _prepare_run_dir(cfg: C.RunConfig, run_dir: Path) -> None:
 # ----------------------------------------------------------------------------------------------
 def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Callable[[str], None] = print) -> list[dict]:
     """Run (or resume) Algorithm 1 in ``run_dir``; returns every metrics record of the run."""
-    from domino.training.rollout import RolloutStats, make_envs, rollout
-
     run_dir = Path(run_dir)
     _prepare_run_dir(cfg, run_dir)
     torch.set_num_threads(cfg.torch_threads)
@@ -216,6 +212,7 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
     eval_len = C.episode_length(cfg.eval.episode_length, cfg.env)
     n_envs = min(cfg.collect.num_envs, cfg.collect.episodes)
     collect_envs = make_envs(cfg.env, "train", n_envs, collect_len)
+    test_settings = evaluation_settings(cfg.env, "test", cfg.eval.settings)
     envs_cache: dict = {}
     writer = _tensorboard(run_dir / TB)
     bar = _Progress(enabled=progress, cfg=cfg, start=start)
@@ -248,9 +245,6 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
             train_s = time.perf_counter() - t0
             # -- evaluate on unseen confounders (test split) and on the train split
             t0 = time.perf_counter()
-            from domino.training.rollout import evaluation_settings
-
-            test_settings = evaluation_settings(cfg.env, "test", cfg.eval.settings)
             n_train = cfg.eval.train_episodes
             bar.phase(it, "evaluate", (len(test_settings) * cfg.eval.episodes_per_setting + n_train) * eval_len)
             test = evaluate_agent(cfg, trainer, "test", cfg.eval.episodes_per_setting, _seed(cfg.seed, it, 3),
@@ -263,13 +257,14 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
                                             on_step=lambda n: bar.advance(n * n_train))
             pred_error = trainer.one_step_error(_store_of(test.episodes))
             eval_s = time.perf_counter() - t0
+            collect_return = float(np.mean([ep.rew.sum() for ep in new_eps]))
             record: dict[str, Any] = {
                 "iteration": it,
                 "env_steps": env_steps,
                 "episodes": len(store),
                 "wall_s": round(wall_before + time.perf_counter() - t_run, 3),
-                "collect_return": float(np.mean([ep.rew.sum() for ep in new_eps])),
-                "train_return": train_eval.mean_return if train_eval else float(np.mean([ep.rew.sum() for ep in new_eps])),
+                "collect_return": collect_return,
+                "train_return": train_eval.mean_return if train_eval else collect_return,
                 "test_return": test.mean_return,
                 "test_return_by_setting": test.by_setting,
                 "pred_error_test": pred_error,
@@ -401,12 +396,10 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
     torch.set_num_threads(cfg.torch_threads)
     trainer = make_trainer(cfg)
     trainer.load_state_dict(ckpt["trainer"])
-    from domino.training.rollout import evaluation_settings
-
     n = episodes if episodes is not None else cfg.eval.episodes_per_setting
     if n < 1:
         raise RunDirError(f"--episodes must be >= 1, got {n}")
-    result = evaluate_agent(cfg, trainer, split, n, seed, evaluation_settings(cfg.env, split, cfg.eval.settings))
+    result = evaluate_agent(cfg, trainer, split, n, seed)
     return {
         "run_dir": str(run_dir), "env": cfg.env, "method": cfg.method, "iteration": ckpt["iteration"],
         "split": split, "episodes_per_setting": n, "mean_return": result.mean_return,

@@ -12,6 +12,7 @@ import numpy as np
 
 from domino.data import Episode
 from domino.envs import env_info
+from domino.envs.registry import env_class
 
 
 class Agent(Protocol):
@@ -97,10 +98,8 @@ def rollout(
 
 def evaluation_settings(env_id: str, split: str = "test", mode: str = "grid") -> list[dict[str, float]]:
     """The settings evaluated on ``split``: every combination ("grid") or the low/high corners ("corners")."""
-    env = gym.make(env_info(env_id).id, split=split)
-    sets = env.unwrapped.confounder_sets
-    env.close()
-    if mode == "corners":
-        sets = {name: sorted({min(v), max(v)}) for name, v in sets.items()}
-    names = list(sets)
-    return [dict(zip(names, combo)) for combo in itertools.product(*(sets[n] for n in names))]
+    space = env_class(env_id).space
+    if mode == "grid":
+        return space.settings(split)
+    corners = {name: sorted({min(v), max(v)}) for name, v in space.resolve(split).items()}
+    return [dict(zip(corners, combo)) for combo in itertools.product(*corners.values())]
