@@ -189,3 +189,22 @@ def test_cli_end_to_end_on_pendulum(tmp_path):
     md = (out / "modelbench.md").read_text()
     assert "| tmcl |" in md and "30-step test" in md and md.strip() in res.stdout
     assert len(list((tmp_path / "cache").glob("pendulum-m-l-*/train/episode_*.npz"))) == 4
+
+
+def test_episodes_per_setting_pins_each_drawn_setting_for_k_episodes():
+    spec = mb.DataSpec("domino/Pendulum-m-l-v0", episodes=6, episode_length=20, test_episodes=2, heldout_episodes=2,
+                       episodes_per_setting=2)
+    train = mb.generate_datasets(spec)["train"]
+    keys = [ep.env_key for ep in train.episodes]
+    assert len(set(keys)) == 3 and keys[0::2] == keys[1::2]  # 3 distinct settings, 2 consecutive episodes each
+    for k in set(keys):  # each env: one uniform-random and one AR(1) episode
+        assert train.episodes_of(k) in ([0, 1], [2, 3], [4, 5])
+    assert not np.array_equal(train.episodes[0].obs, train.episodes[1].obs)
+    plain = dataclasses.replace(spec, episodes_per_setting=1)
+    assert spec.key() != plain.key()
+    # the default keeps the cache name it had before the field existed
+    blob = {**dataclasses.asdict(plain), "version": mb.DATA_VERSION}
+    del blob["episodes_per_setting"]
+    assert plain.key() == mb.hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:10]
+    with pytest.raises(ValueError, match="episodes-per-setting"):
+        dataclasses.replace(spec, episodes_per_setting=0).validate()

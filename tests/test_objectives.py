@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -387,3 +388,32 @@ def test_member_segment_assignment_is_per_member_and_matches_a_loop():
             assert torch.all(got[e, rows] == int(mean.argmin()))
     with pytest.raises(ValueError, match=r"\[E, M, H\]"):
         member_segment_assignment(losses[0], seg)
+
+
+def test_cross_term_is_blind_to_a_rotated_copy_of_the_same_context():
+    """The paper's I_NCE(c_i; c_j) scores c_i against c_j with the same dot-product critic as I(c_i; T),
+    so it cannot see a dependence that is not an alignment: c_2 = Q c_1 with Q a 90-degree rotation of
+    each coordinate pair (c·Qc = 0 for every c) is an invertible copy of c_1 (I(c_1; c_2) = H(c_1), maximal),
+    yet the positive's cross logit is exactly 0 while the negatives' are not, so the estimate is below 0
+    ("no information"): the clamped cross term has no gradient at all, and the unclamped one rewards it. Decomposed MI alone
+    therefore does not force the contexts to carry different factors (the modelbench probe: DOMINO's c_1
+    and c_2 both carry length, R² 0.73 each)."""
+    g = torch.Generator().manual_seed(0)
+    B, K, D = 32, 16, 10
+    rot = torch.zeros(D, D)
+    for a in range(0, D, 2):
+        rot[a, a + 1], rot[a + 1, a] = -1.0, 1.0  # c·(rot c) = 0 for every c
+    env = torch.randn(K, D, generator=g)  # one c_1 per env; env 0 is the anchor's
+    c1 = env[:, None].expand(K, B, D) + 0.01 * torch.randn(K, B, D, generator=g)
+    c2 = c1 @ rot.T
+    query = torch.stack([c1[0], c2[0]])  # [N=2, B, D]
+    positive = torch.stack([c1[0], c2[0]]) + 0.01 * torch.randn(2, B, D, generator=g)
+    negatives = torch.stack([c1[1:], c2[1:]]).permute(0, 2, 1, 3)  # [2, B, K-1, D]
+    _, terms = decomposed_nce_loss(query, positive, negatives)
+    # each c_i identifies the env on its own (near log K) ...
+    assert terms["mi_traj"].min().item() > math.log(K) - 0.01
+    # ... but the cross estimate of a perfect copy is below 0 in both directions
+    off = ~torch.eye(2, dtype=torch.bool)
+    assert (terms["mi_cross"][off] < 0).all(), terms["mi_cross"]
+    pos_logit = (F.normalize(query[0], dim=-1) * F.normalize(positive[1], dim=-1)).sum(-1)
+    assert pos_logit.abs().max().item() < 0.01  # c_1 · (Q c_1') ≈ 0: the copy is invisible to the critic

@@ -372,6 +372,7 @@ def modelbench(
     heldout_episodes: int = typer.Option(16, "--heldout-episodes", help="Held-out train-split episodes (the train-settings row)."),
     settings: str = typer.Option("corners", "--settings", help="Test settings: corners or grid."),
     data_seed: int = typer.Option(0, "--data-seed", help="Seed of the generated datasets."),
+    episodes_per_setting: int = typer.Option(1, "--episodes-per-setting", help="Train data: each drawn train setting holds K episodes (1: a fresh draw per episode, as the loop collects)."),
     cache: Path = typer.Option(Path("runs/modelbench/_data"), "--cache", help="Cache of the generated datasets."),
     jobs: Optional[int] = typer.Option(None, "--jobs", help="Processes in parallel, one torch thread each (default min(2, CPUs))."),
     calls: int = typer.Option(2, "--calls", help="Split model.epochs into K train() calls (the first is the multiple-choice warm-up)."),
@@ -387,7 +388,7 @@ def modelbench(
         payload = run_modelbench(
             env, parse_methods(methods), parse_seeds(seeds), preset, C.parse_overrides(set_), data, out,
             episodes, episode_length, test_episodes, heldout_episodes, settings, data_seed, cache, jobs, calls,
-            log=lambda m: typer.echo(m, err=True),
+            episodes_per_setting=episodes_per_setting, log=lambda m: typer.echo(m, err=True),
         )
     except _user_errors() as exc:
         _fail(exc)

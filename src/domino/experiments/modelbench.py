@@ -118,13 +118,17 @@ class DataSpec:
     rho: float = 0.9
     sigma: float = 0.6
     seed: int = 0
+    episodes_per_setting: int = 1  # train data: 1 = a fresh draw per episode; k = each drawn setting k times
 
     def key(self) -> str:
-        blob = json.dumps({**dataclasses.asdict(self), "version": DATA_VERSION}, sort_keys=True)
+        fields = dataclasses.asdict(self)
+        if self.episodes_per_setting == 1:  # the caches made before this field existed keep their names
+            del fields["episodes_per_setting"]
+        blob = json.dumps({**fields, "version": DATA_VERSION}, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
     def validate(self) -> "DataSpec":
-        for name in ("episodes", "episode_length", "test_episodes", "heldout_episodes"):
+        for name in ("episodes", "episode_length", "test_episodes", "heldout_episodes", "episodes_per_setting"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name.replace('_', '-')} must be an integer >= 1, got {v!r}")
@@ -163,13 +167,28 @@ def _collect(env_id: str, split: str, count: int, steps: int, seed: int, purpose
     return [ep for ep in episodes if ep is not None]
 
 
+def repeated_train_settings(spec: DataSpec) -> list[dict] | None:
+    """None (each episode draws its setting at reset) or, with ``episodes_per_setting`` k > 1, ceil(episodes / k)
+    train-split settings drawn without replacement (with, if the split has fewer), each pinned for k consecutive
+    episodes, so every env holds k episodes: one random-action and one AR(1) episode for k = 2."""
+    from domino.envs.registry import env_class
+
+    k = spec.episodes_per_setting
+    if k == 1:
+        return None
+    grid = env_class(spec.env).space.settings("train")
+    n = -(-spec.episodes // k)
+    pick = np.random.default_rng(_seed(spec.seed, 4)).choice(len(grid), size=n, replace=n > len(grid))
+    return [grid[i] for i in pick for _ in range(k)][: spec.episodes]
+
+
 def generate_datasets(spec: DataSpec) -> dict[str, TrajectoryStore]:
     """{"train", "test", "heldout"}: TrajectoryStores generated from ``spec`` (deterministic)."""
     from domino.training.rollout import evaluation_settings
 
     spec.validate()
     L = spec.episode_length
-    train = _collect(spec.env, "train", spec.episodes, L, spec.seed, 1, spec)
+    train = _collect(spec.env, "train", spec.episodes, L, spec.seed, 1, spec, repeated_train_settings(spec))
     heldout = _collect(spec.env, "train", spec.heldout_episodes, L, spec.seed, 2, spec)
     settings = evaluation_settings(spec.env, "test", spec.settings)
     fixed = [s for s in settings for _ in range(spec.test_episodes)]
@@ -797,6 +816,7 @@ def run_modelbench(
     cache_dir: str | os.PathLike = "runs/modelbench/_data",
     jobs: int | None = None,
     calls: int = 2,
+    episodes_per_setting: int = 1,
     ks: Sequence[int] = KS,
     stride: int = 10,
     log: Callable[[str], None] = lambda m: print(m, file=sys.stderr, flush=True),
@@ -818,7 +838,8 @@ def run_modelbench(
     env_id = env_info(env if env is not None else run_env).id
     alias = env_info(env_id).alias
     configs = {(m, s): C.build_config(env_id, m, preset, s, overrides) for m in methods for s in seeds}  # validate first
-    spec = DataSpec(env_id, episodes, episode_length, test_episodes, heldout_episodes, settings, seed=data_seed).validate()
+    spec = DataSpec(env_id, episodes, episode_length, test_episodes, heldout_episodes, settings, seed=data_seed,
+                    episodes_per_setting=episodes_per_setting).validate()
     if calls < 1:
         raise ValueError(f"--calls must be >= 1, got {calls}")
     root, stores = load_or_generate(spec, cache_dir, log)
@@ -951,13 +972,15 @@ def markdown(payload: dict[str, Any]) -> str:
     methods = [m for m in payload["methods"] if m in S]
     oracle = S.get(ORACLE_METHOD, {}).get("one_step_test")
     d = payload["data"]
+    per = d.get("episodes_per_setting", 1)
+    repeat = "" if per == 1 else f"; {per} episodes per train setting"
     lines = [
         f"# modelbench: {payload['alias']}",
         "",
         f"{len(payload['seeds'])} seed(s) {payload['seeds']}, preset `{payload['preset']}`, overrides "
         f"`{json.dumps(payload['overrides'])}`; every method: {next(iter(payload['model'].values()))['epochs']} epochs "
         f"in {payload['calls']} `train()` call(s) (the first call is the multiple-choice warm-up). Train data: "
-        f"{d['train_episodes']} episodes ({d['train_source']}); test: {len(zc['by_setting'])} test settings "
+        f"{d['train_episodes']} episodes ({d['train_source']}{repeat}); test: {len(zc['by_setting'])} test settings "
         f"({d['settings']}) x {d['test_episodes']} episodes; train settings: {d['heldout_episodes']} held-out "
         f"train-split episodes; {d['episode_length']} steps each. Behaviour policy: {d['behaviour_policy']}. "
         f"Wall time {payload['wall_s']:.0f} s with {payload['jobs']} process(es).",
