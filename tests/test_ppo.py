@@ -348,3 +348,29 @@ def test_policy_and_value_networks_are_separate():
     w0 = net.weights[0][0].detach()  # [5, 64]: rows orthonormal up to the gain √2
     assert torch.allclose(w0 @ w0.t(), 2.0 * torch.eye(5), atol=1e-5)
     assert torch.allclose(net.weights[2][0, :, :3].t() @ net.weights[2][0, :, :3], 1e-4 * torch.eye(3), atol=1e-7)
+
+
+def test_train_and_train_ppo_name_the_other_kind_of_run_directory(encoder_runs, tmp_path):
+    """`domino train --out PPO_DIR` says it is a PPO run directory (not "corrupt config.yaml") and names
+    `domino train-ppo --out`; `domino train-ppo --out MODEL_DIR` says it is a model-based one. One line, exit 2."""
+    ppo_dir = tmp_path / "ppo"
+    res = cli.invoke(app, ["train-ppo", "--env", "pendulum-m-l", "--preset", "smoke", "--steps", "200", "--out", str(ppo_dir),
+                           "--no-progress"])
+    assert res.exit_code == 0 and "iteration 0, 200 env steps" in res.output, res.output
+    before = (ppo_dir / "metrics.jsonl").read_bytes()
+    for args in (["train", "--out", str(ppo_dir)],
+                 ["train", "--env", "pendulum-m-l", "--method", "domino", "--preset", "smoke", "--out", str(ppo_dir)]):
+        res = cli.invoke(app, [*args, "--no-progress"])
+        assert res.exit_code == 2 and res.output.count("\n") == 1, res.output
+        assert res.output == (f"error: {str(ppo_dir)!r} is a PPO run directory (made by `domino train-ppo`), not a "
+                              f"model-based one: resume or extend it with `domino train-ppo --out {ppo_dir}`; "
+                              f"`domino evaluate {ppo_dir}` evaluates it\n")
+    assert (ppo_dir / "metrics.jsonl").read_bytes() == before
+    model_dir = encoder_runs[("pendulum-m-l", "domino")]
+    for args in (["train-ppo", "--out", str(model_dir)], ["train-ppo", "--env", "pendulum-m-l", "--out", str(model_dir)]):
+        res = cli.invoke(app, [*args, "--no-progress"])
+        assert res.exit_code == 2 and res.output.count("\n") == 1, res.output
+        assert res.output.startswith(f"error: {str(model_dir)!r} is a model-based run directory (made by `domino train` "
+                                     f"or `domino baseline`), not a PPO one: resume it with `domino train --out {model_dir}`")
+        assert f"--encoder {model_dir}" in res.output
+    assert C.from_dict(yaml.safe_load((model_dir / "config.yaml").read_text())).method == "domino"  # untouched

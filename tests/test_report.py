@@ -110,9 +110,9 @@ def test_normalised_scores_equal_hand_computed_values(root: Path) -> None:
     assert list(other["methods"]) == ["vanilla"] and other["methods"]["vanilla"]["test_norm_mean"] is None
     assert other["methods"]["vanilla"]["test_return"] == (-900.0, 0.0)
     (note,) = other["notes"]
-    for agent in ("oracle", "random"):
+    for agent in ("oracle", "random"):  # {agent}-demo-s0 holds the horizon-15 rows: `--out` it would be refused
         cmd = (f"`domino baseline --agent {agent} --env pendulum-m-l --preset demo --seed 0 --set planner.horizon=30 "
-               f"--out {root / 'pendulum-m-l' / f'{agent}-demo-s0'}`")
+               f"--out {root / 'pendulum-m-l' / f'{agent}-demo-b2-s0'}`")
         assert cmd in note
     assert note.startswith("no oracle/random rows at this budget: run `domino baseline")
 
@@ -286,3 +286,151 @@ def test_cem_budget_ignores_icem_only_values_and_older_configs_without_them():
     assert planner_budget(mean_prop) == planner_budget(new)  # how the agent propagates is not the planner's budget
     icem = {**new, "planner": {**new["planner"], "kind": "icem"}}
     assert planner_budget(icem) != planner_budget(new) and "noise_beta 2" in budget_text(planner_budget(icem))
+
+
+# ----------------------------------------------------------------------------------------------
+# PPO rows (`domino train-ppo` run directories: no planner) in the same tables
+# ----------------------------------------------------------------------------------------------
+def write_ppo_run(root: Path, method: str, seed: int, by_setting: list[dict], train: list[float],
+                  preset: str = "fast", overrides: dict | None = None) -> Path:
+    """A PPO run directory: config.yaml from build_ppo_config (kind: ppo), one metrics line per evaluation, with
+    the keys `domino train-ppo` writes."""
+    from domino.training import ppo
+
+    cfg = ppo.build_ppo_config(ENV, preset, seed, overrides)
+    run = root / "pendulum-m-l" / f"{method}-{preset}-s{seed}"
+    run.mkdir(parents=True)
+    data = ppo.ppo_to_dict(cfg)
+    if method != "ppo":
+        data.update(method=method, encoder=str(root / "enc"), encoder_method=method.removeprefix("ppo+"))
+    (run / "config.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    lines = []
+    for it, (bs, tr) in enumerate(zip(by_setting, train)):
+        rec = {"iteration": it, "updates": 5 * (it + 1), "env_steps": cfg.eval.every_steps * (it + 1), "wall_s": 1.0,
+               "collect_return": -1400.0, "collect_episodes": 50, "test_return": float(np.mean(list(bs.values()))),
+               "test_return_by_setting": bs, "train_return": tr, "train_return_by_setting": {"mass=0.9,length=1.1": tr},
+               "pred_error_test": None, "kl": 0.01, "kl_coef": 1.0, "collect_s": 0.5, "train_s": 0.3, "eval_s": 0.2,
+               "steps_per_s": 1000.0}
+        lines.append(json.dumps(rec, sort_keys=True))
+    (run / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    return run
+
+
+def _hand_scores(root: Path, run: Path, oracle_runs: list[str], random_runs: list[str]) -> np.ndarray:
+    """(R_s − R_random,s) / (R_oracle,s − R_random,s) per setting from the metrics files (seed means of the rows)."""
+    def last(d: Path) -> dict:
+        return json.loads((d / "metrics.jsonl").read_text().splitlines()[-1])["test_return_by_setting"]
+
+    o = {s: np.mean([last(root / "pendulum-m-l" / n)[s] for n in oracle_runs]) for s in (S1, S2)}
+    z = {s: np.mean([last(root / "pendulum-m-l" / n)[s] for n in random_runs]) for s in (S1, S2)}
+    r = last(run)
+    return np.array([(r[s] - z[s]) / (o[s] - z[s]) for s in (S1, S2)])
+
+
+@pytest.fixture()
+def ppo_root(root: Path) -> Path:
+    """``root`` plus PPO rows: ppo x2 seeds, ppo+domino, ppo+oracle-context at the `fast` PPO protocol (4 corners,
+    200-step episodes = the demo budget's protocol), and one ppo at the `smoke` protocol (20-step episodes)."""
+    first = {S1: -1600.0, S2: -1600.0}
+    # scores against oracle (-110, -300) / random (-1110, -1300): s0 (0.5, 0.5), s1 (0.8, 0.0); train (means) 0.5, 0.2
+    write_ppo_run(root, "ppo", 0, [first, {S1: -610.0, S2: -800.0}], [-1500.0, -710.0])
+    write_ppo_run(root, "ppo", 1, [first, {S1: -310.0, S2: -1300.0}], [-1500.0, -1010.0])
+    write_ppo_run(root, "ppo+domino", 0, [first, {S1: -210.0, S2: -400.0}], [-1500.0, -310.0])  # (0.9, 0.9)
+    write_ppo_run(root, "ppo+oracle-context", 0, [first, {S1: -1110.0, S2: -1300.0}], [-1500.0, -1210.0])  # (0, 0)
+    write_ppo_run(root, "ppo", 0, [{S1: -150.0, S2: -160.0}], [-150.0], preset="smoke")
+    return root
+
+
+def test_ppo_rows_are_normalised_by_the_oracle_and_random_rows_of_their_protocol(ppo_root: Path) -> None:
+    groups = normalised_scores(ppo_root)[ENV]
+    assert len(groups) == 3
+    (main,) = [g for g in groups if g["normalised"]]
+    (ppo_only,) = [g for g in groups if not g["normalised"] and "ppo" in g["methods"]]
+    (other,) = [g for g in groups if g not in (main, ppo_only)]
+    # the same table as the model-based rows, after them (privileged last), against the same oracle/random rows
+    assert list(main["methods"]) == ["domino", "tmcl", "oracle-context", "ppo", "ppo+domino", "ppo+oracle-context"]
+    assert list(other["methods"]) == ["vanilla"]  # the horizon-30 budget has no reference rows: no PPO rows there
+    d = ppo_root / "pendulum-m-l"
+    refs = (["oracle-demo-s0", "oracle-demo-s1"], ["random-demo-s0"])
+    for method, seeds in (("ppo", (0, 1)), ("ppo+domino", (0,)), ("ppo+oracle-context", (0,))):
+        e = main["methods"][method]
+        assert e["ppo"] and e["seeds"] == list(seeds) and e["iteration"] == 1 and e["settings"] == [S1, S2]
+        hand = np.array([_hand_scores(ppo_root, d / f"{method}-fast-s{s}", *refs) for s in seeds])
+        np.testing.assert_allclose(e["test_scores"], hand, atol=1e-12)
+        assert e["test_norm_mean"][0] == pytest.approx(hand.mean())
+    np.testing.assert_allclose(main["methods"]["ppo"]["test_scores"], [[0.5, 0.5], [0.8, 0.0]], atol=1e-12)
+    assert main["methods"]["ppo"]["test_norm_mean"][0] == pytest.approx(0.45)
+    assert main["methods"]["ppo"]["test_iqm"][0] == pytest.approx(0.5)  # 4 scores, cut 1 at each end
+    np.testing.assert_allclose(main["methods"]["ppo"]["train_scores"], [0.5, 0.2], atol=1e-12)  # (R + 1210) / 1000
+    assert main["methods"]["ppo+domino"]["test_norm_mean"] == pytest.approx((0.9, 0.9, 0.9))
+    assert main["methods"]["ppo+oracle-context"]["label"] == "ppo+oracle-context (privileged)"
+    assert not main["methods"]["domino"]["ppo"]
+    np.testing.assert_allclose(main["methods"]["domino"]["test_scores"], [[0.5, 0.5], [0.7, 0.8], [0.0, 0.0]])  # unchanged
+    (note,) = [n for n in main["notes"] if "model-free" in n]
+    assert note.startswith("ppo, ppo+domino, ppo+oracle-context (privileged): model-free PPO (no planner), normalised "
+                           "by this table's oracle/random rows (same env and evaluation protocol: corners settings, "
+                           "200-step episodes)")
+    # the smoke PPO run (20-step episodes) has no reference rows with its protocol: raw returns, valid commands
+    assert ppo_only["budget"] == {"eval.settings": "corners", "eval.episode_length": 20}
+    assert ppo_only["methods"]["ppo"]["test_norm_mean"] is None
+    assert ppo_only["methods"]["ppo"]["test_return"] == (-155.0, 0.0)
+    assert ppo_only["budget_text"] == "none (model-free PPO rows); eval: corners settings, 20-step episodes"
+    (note,) = ppo_only["notes"]
+    for agent in ("oracle", "random"):  # the env's model-based preset (demo), the PPO run's protocol, a free --out
+        assert (f"`domino baseline --agent {agent} --env pendulum-m-l --preset demo --seed 0 --set eval.episode_length=20 "
+                f"--out {d / f'{agent}-demo-b2-s0'}`") in note
+
+
+def test_suggested_baseline_commands_for_ppo_rows_run_and_then_normalise_them(ppo_root: Path) -> None:
+    """Run the two commands the note gives for the smoke PPO row; the next report normalises that row by them."""
+    import shlex
+
+    from typer.testing import CliRunner
+
+    from domino.cli import app
+
+    groups = normalised_scores(ppo_root)[ENV]
+    (note,) = [g for g in groups if "none (model-free" in g["budget_text"]][0]["notes"]
+    cmds = [c for c in note.split("`")[1::2]]
+    assert len(cmds) == 2
+    for cmd in cmds:
+        args = shlex.split(cmd)
+        assert args[0] == "domino"
+        res = CliRunner().invoke(app, args[1:])
+        assert res.exit_code == 0, res.output
+    groups = normalised_scores(ppo_root)[ENV]
+    (new,) = [g for g in groups if g["normalised"] and g["budget"]["eval.episode_length"] == 20]
+    assert list(new["methods"]) == ["ppo"] and new["methods"]["ppo"]["presets"] == ["smoke"]
+    d = ppo_root / "pendulum-m-l"
+    hand = _hand_scores(ppo_root, d / "ppo-smoke-s0", ["oracle-demo-b2-s0"], ["random-demo-b2-s0"])
+    np.testing.assert_allclose(new["methods"]["ppo"]["test_scores"], [hand], atol=1e-12)
+    assert not any("none (model-free" in g["budget_text"] for g in groups)
+
+
+def test_ppo_rows_join_every_budget_of_their_protocol_and_the_report_shows_them(ppo_root: Path) -> None:
+    # reference rows at the horizon-30 budget too (oracle S1 -10, S2 -100; random S1 -1010, S2 -1100)
+    for agent, bs in (("oracle", {S1: -10.0, S2: -100.0}), ("random", {S1: -1010.0, S2: -1100.0})):
+        write_run(ppo_root, agent, 0, [bs], [-50.0], overrides={"planner.horizon": 30}, name=f"{agent}-demo-h30-s0")
+    groups = [g for g in normalised_scores(ppo_root)[ENV] if g["normalised"]]
+    assert len(groups) == 2
+    h15, h30 = sorted(groups, key=lambda g: g["budget"]["horizon"])
+    d = ppo_root / "pendulum-m-l"
+    for g, refs in ((h15, (["oracle-demo-s0", "oracle-demo-s1"], ["random-demo-s0"])),
+                    (h30, (["oracle-demo-h30-s0"], ["random-demo-h30-s0"]))):
+        assert [m for m in g["methods"] if g["methods"][m]["ppo"]] == ["ppo", "ppo+domino", "ppo+oracle-context"]
+        hand = np.array([_hand_scores(ppo_root, d / f"ppo-fast-s{s}", *refs) for s in (0, 1)])
+        np.testing.assert_allclose(g["methods"]["ppo"]["test_scores"], hand, atol=1e-12)
+        assert any("they appear in each of the 2 tables of this env with that protocol" in n for n in g["notes"])
+    np.testing.assert_allclose(h30["methods"]["ppo"]["test_scores"], [[0.4, 0.3], [0.7, -0.2]], atol=1e-12)
+
+    text = report(ppo_root, reps=200)
+    assert "| ppo | 2 | 1 | -755.0 ± 50.0 | 0.45 [0.25, 0.65] | 0.50 [0.25, 0.65] | -860.0 ± 150.0 | 0.35 [" in text
+    assert "| ppo | 2 | 1 | -755.0 ± 50.0 | 0.30 [0.10, 0.50] | 0.35 [0.10, 0.50] | -860.0 ± 150.0 | – |" in text
+    assert "| ppo+oracle-context (privileged) | 1 | 1 | -1205.0 ± 0.0 | 0.00 (1 seed) |" in text
+    assert "PPO test-split return (mean ± std over seeds) per evaluation" in text
+    assert "| ppo+domino | 1 | -1600.0 ± 0.0 | -305.0 ± 0.0 |" in text
+    assert "| setting | oracle | random | domino | tmcl | oracle-context (privileged) | ppo | ppo+domino |" in text
+    assert "| ppo | 1 | 0 | -155.0 ± 0.0 | – | – | -150.0 ± 0.0 | – |" in text.split("### Budget 2")[0]  # smoke: own table
+    for suffix in ("_budget1", "_budget2", "_budget3"):  # PPO curves per table; model-based ones where there are any
+        assert (ppo_root / f"domino_Pendulum-m-l-v0{suffix}_ppo_learning_curves.png").stat().st_size > 10_000
+        assert (ppo_root / f"domino_Pendulum-m-l-v0{suffix}_learning_curves.png").exists() == (suffix != "_budget1")

@@ -89,6 +89,11 @@ def test_benchmark_config_replaces_the_xargs_script():
     (["--methods", "vanilla"], "--envs and --methods are required"),
     (["--config", "does-not-exist.yaml"], "does not exist"),
     (["--envs", "pendulum-m-l", "--methods", "vanilla", "--address", "127.0.0.1:1"], "cannot reach Ray cluster at 127.0.0.1:1"),
+    (["--envs", "pendulum-m-l", "--methods", "ppo+vanilla"], "'vanilla' has no context encoder for PPO to read"),
+    (["--envs", "pendulum-m-l", "--methods", "ppo+bogus"], "after 'ppo+' comes the method of the encoder run"),
+    (["--envs", "pendulum-m-l", "--methods", "ppo", "--ppo-set", "nope=1"], "unknown PPO config key 'nope'"),
+    (["--envs", "pendulum-m-l", "--methods", "ppo", "--ppo-preset", "demo"], "valid PPO presets: fast, paper, smoke"),
+    (["--envs", "pendulum-m-l", "--methods", "ppo+domino", "--preset", "smoke"], "its encoder run"),
 ])
 def test_bad_input_is_one_error_line_and_exit_2(tmp_path, args, needle):
     t0 = time.perf_counter()
@@ -228,3 +233,143 @@ def test_trial_that_fails_every_retry_is_one_error_line_and_exit_1(tmp_path):
     assert "corrupt checkpoint" in errors[0] and "Traceback" not in result.output
     assert result.stderr.count("start   pendulum-m-l/vanilla-smoke-s0") == 2  # the first attempt and one retry
     assert len(read_metrics(out / "pendulum-m-l" / "random-smoke-s0")) == 1
+
+
+# ----------------------------------------------------------------------------------------------
+# PPO trials: `ppo` and `ppo+<method>` (the frozen encoder of a model-based run of the same env and seed)
+# ----------------------------------------------------------------------------------------------
+ENCODER_SET = {"iterations": 1, "model.epochs": 1}  # a tiny model-based run: seconds
+
+
+def _tiny_encoder(run_dir: Path, method: str = "domino", seed: int = 0) -> Path:
+    from domino import config as C
+    from domino.training.loop import train
+
+    train(C.build_config("pendulum-m-l", method, "smoke", seed, ENCODER_SET), run_dir, progress=False)
+    return run_dir
+
+
+def test_ppo_methods_plan_their_run_directories_encoders_and_rounds(tmp_path):
+    from domino.experiments.sweep import schedule
+    from domino.training import ppo
+
+    out = tmp_path / "runs"
+    trials = plan_trials("pendulum-m-l", "domino,ppo,PPO+Domino,oracle", "0-1", "smoke", {"iterations": 1}, out,
+                         ppo_overrides={"total_steps": 600})
+    d = out / "pendulum-m-l"
+    by = {t.run_dir.name: t for t in trials}
+    assert list(by) == ["domino-smoke-s0", "domino-smoke-s1", "ppo-smoke-s0", "ppo-smoke-s1", "ppo+domino-smoke-s0",
+                        "ppo+domino-smoke-s1", "oracle-smoke-s0", "oracle-smoke-s1"]
+    p0 = by["ppo+domino-smoke-s1"]
+    assert p0.ppo and p0.encoder == d / "domino-smoke-s1" and p0.cfg.method == "ppo+domino" and p0.cfg.encoder_method == "domino"
+    assert p0.cfg.encoder_config is None  # loaded once the encoder run is finished (resolve_ppo)
+    assert (p0.cfg.preset, p0.cfg.total_steps, p0.cfg.iterations) == ("smoke", 600, 3)  # ppo_set: PPO trials only
+    assert by["domino-smoke-s0"].cfg.iterations == 1 and not by["domino-smoke-s0"].ppo
+    assert ppo.ppo_to_dict(by["ppo-smoke-s0"].cfg) == ppo.ppo_to_dict(ppo.build_ppo_config("pendulum-m-l", "smoke", 0, {"total_steps": 600}))
+    first, second = schedule(trials, trials)  # the encoders are trials of the sweep: their PPO trials wait for them
+    assert [t.run_dir.name for t in second] == ["ppo+domino-smoke-s0", "ppo+domino-smoke-s1"] and len(first) == 6
+    # the PPO preset: --preset where that is a PPO preset's name too, else fast; or --ppo-preset
+    assert {t.cfg.preset for t in plan_trials("pendulum-m-l", "ppo", "0", "demo", {}, out)} == {"fast"}
+    assert plan_trials("pendulum-m-l", "ppo", "0", "demo", {}, out, ppo_preset="paper")[0].run_dir == d / "ppo-paper-s0"
+    # the encoder run elsewhere: --encoder-preset, --encoder-seed, --encoder-root
+    (t,) = plan_trials("pendulum-m-l", "ppo+tmcl", "3", "fast", {}, out, encoder_preset="demo", encoder_seed=0,
+                       encoder_root=tmp_path / "enc")
+    assert t.encoder == tmp_path / "enc" / "pendulum-m-l" / "tmcl-demo-s0" and t.run_dir == d / "ppo+tmcl-fast-s3"
+    with pytest.raises(ConfigError, match=r"its encoder run .*tmcl-demo-s0' does not exist; train it first \(`domino "
+                                          r"train --env pendulum-m-l --method tmcl --preset demo --seed 0 --out "):
+        schedule([t], [t])
+    # an unfinished encoder run outside the sweep is refused too; a finished one is resolved to its weights
+    enc = _tiny_encoder(d / "domino-smoke-s0")
+    (t,) = plan_trials("pendulum-m-l", "ppo+domino", "0", "smoke", {}, out)
+    saved = (enc / "config.yaml").read_text()
+    (enc / "config.yaml").write_text(saved.replace("iterations: 1\n", "iterations: 2\n", 1))
+    with pytest.raises(ConfigError, match=r"is unfinished \(1 of 2 iterations\); finish it \(`domino train --out .*\) "
+                                          r"or add method domino to the sweep"):
+        schedule([t], [t])
+    (enc / "config.yaml").write_text(saved)
+    from domino.experiments.sweep import resolve_ppo
+
+    assert schedule([t], [t]) == ([t], [])
+    full = resolve_ppo(t)
+    built = ppo.build_ppo_config("pendulum-m-l", "smoke", 0, encoder=enc)  # = `domino train-ppo --encoder ENC`
+    assert ppo.ppo_to_dict(full) == ppo.ppo_to_dict(built) and full.encoder_iteration == 0
+    # a PPO variant: its own run directories and PPO overrides
+    spec_file = tmp_path / "sweep.yaml"
+    spec_file.write_text("envs: [pendulum-m-l]\nmethods: [ppo]\nppo_preset: smoke\nppo_set: {total_steps: 800}\n"
+                         "variants:\n  - {name: ppo-kl, method: ppo, set: {objective: adaptive_kl}}\n")
+    spec = load_sweep_file(spec_file)
+    trials = plan_trials(spec["envs"], spec["methods"], 0, "fast", {}, out, ppo_preset=spec["ppo_preset"],
+                         ppo_overrides=spec["ppo_set"])
+    assert [(t.run_dir.name, t.cfg.objective, t.cfg.total_steps) for t in trials] == [
+        ("ppo-smoke-s0", "clip", 800), ("ppo-kl-smoke-s0", "adaptive_kl", 800)]
+
+
+def test_ppo_sweep_trains_its_encoder_first_resumes_and_skips_ppo_trials(tmp_path):
+    """domino (a tiny model-based run) + ppo + ppo+domino on Ray: ppo+domino runs in a second round, after the domino
+    trial it reads; the ppo trial's directory was killed after iteration 0 and resumes. Both PPO runs equal direct
+    `train_ppo` runs of the same configs; a rerun starts nothing."""
+    import torch
+
+    from domino.training import ppo
+    from domino.training.loop import load_checkpoint
+
+    out = tmp_path / "runs"
+    d = out / "pendulum-m-l"
+    plain = ppo.build_ppo_config("pendulum-m-l", "smoke", 0)
+    ppo.train_ppo(plain, d / "ppo-smoke-s0", progress=False, stop_after=1)  # "killed" after iteration 0
+    assert len(read_metrics(d / "ppo-smoke-s0")) == 1
+    args = ["sweep", "--envs", "pendulum-m-l", "--methods", "domino,ppo,ppo+domino", "--seeds", "0", "--preset", "smoke",
+            *[a for k, v in ENCODER_SET.items() for a in ("--set", f"{k}={v}")], "--out", str(out)]
+    t0 = time.perf_counter()
+    result = runner.invoke(app, args)
+    sweep_s = time.perf_counter() - t0
+    assert result.exit_code == 0, result.output
+    err = result.stderr
+    assert "PPO preset 'smoke'" in err and "resuming 1 unfinished trial from its checkpoint" in err
+    assert "then 1 PPO trial after the encoder run this sweep trains: pendulum-m-l/ppo+domino-smoke-s0" in err
+    assert "running 2 trials on an embedded local Ray" in err and "running 1 PPO trial whose encoder runs are done" in err
+    assert err.index("done    pendulum-m-l/domino-smoke-s0") < err.index("start   pendulum-m-l/ppo+domino-smoke-s0")
+    log = (out / "_ray" / "logs" / "pendulum-m-l_ppo-smoke-s0.log").read_text()
+    assert "resuming after iteration 0 (200 env steps)" in log
+    enc = d / "domino-smoke-s0"
+    assert len(read_metrics(enc)) == 1 and (enc / "checkpoint.pt").exists()  # --set: the model-based trials only
+    # the numbers: each PPO run equals an uninterrupted `train_ppo` of the same config outside Ray
+    with_enc = ppo.build_ppo_config("pendulum-m-l", "smoke", 0, encoder=enc)  # = `domino train-ppo --encoder ENC`
+    strip = lambda rs: [{k: v for k, v in r.items() if k not in ppo.TIMING_KEYS} for r in rs]  # noqa: E731
+    for name, cfg in (("ppo-smoke-s0", plain), ("ppo+domino-smoke-s0", with_enc)):
+        got = read_metrics(d / name)
+        assert [r["env_steps"] for r in got] == [200, 400] and [r["iteration"] for r in got] == [0, 1]
+        assert strip(got) == strip(ppo.train_ppo(cfg, tmp_path / "direct" / name, progress=False))
+        assert ppo.ppo_to_dict(ppo.load_ppo_config(d / name)) == ppo.ppo_to_dict(cfg)
+    saved = ppo.load_ppo_config(d / "ppo+domino-smoke-s0")
+    assert saved.encoder == str(enc.resolve()) and saved.encoder_method == "domino" and saved.encoder_iteration == 0
+    weights, original = load_checkpoint(d / "ppo+domino-smoke-s0")["encoder"], load_checkpoint(enc)["trainer"]["world_model"]
+    assert weights.keys() == original.keys() and all(torch.equal(weights[k], original[k]) for k in weights)
+    print(f"\nPPO sweep (domino, then ppo+domino; ppo resumed): {sweep_s:.1f} s")
+
+    runs = [enc, d / "ppo-smoke-s0", d / "ppo+domino-smoke-s0"]
+    before = _snapshot(runs)
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert "skipping 3 finished trials" in again.stderr and "running" not in again.stderr  # Ray not started
+    assert _snapshot(runs) == before
+
+
+def test_ppo_benchmark_config_plans_the_readme_ppo_runs():
+    """benchmarks/sweeps/ppo_pendulum.yaml: the README's PPO table (fast, seeds 0-2, seed-0 encoders) + oracle, random."""
+    from domino.training import ppo
+
+    spec = load_sweep_file(ROOT / "benchmarks" / "sweeps" / "ppo_pendulum.yaml")
+    trials = plan_trials(spec["envs"], spec["methods"], spec["seeds"], spec["preset"], spec["set"], ROOT / spec["out"],
+                         ppo_preset=spec["ppo_preset"], ppo_overrides=spec["ppo_set"], encoder_seed=spec["encoder_seed"])
+    d = ROOT / "runs" / "ppo" / "pendulum-m-l"
+    methods = ("ppo", "ppo+tmcl", "ppo+domino", "ppo+oracle-context", "oracle", "random")
+    assert {t.run_dir for t in trials} == {d / f"{m}-fast-s{s}" for m in methods for s in range(3)}
+    for t in trials:
+        if t.ppo:
+            assert t.cfg.total_steps == 200_000 and t.cfg.iterations == 20
+            assert ppo.ppo_to_dict(t.cfg) == {**ppo.ppo_to_dict(ppo.build_ppo_config("pendulum-m-l", "fast", t.cfg.seed)),
+                                              "method": t.cfg.method, "encoder": t.cfg.encoder,
+                                              "encoder_method": t.cfg.encoder_method}
+        method = t.run_dir.name.rsplit("-fast-", 1)[0]
+        assert t.encoder == (d / f"{method.removeprefix('ppo+')}-fast-s0" if method.startswith("ppo+") else None)

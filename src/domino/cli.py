@@ -214,19 +214,25 @@ def bench(
 @app.command()
 def sweep(
     envs: Optional[str] = typer.Option(None, "--envs", help="Comma-separated env ids or aliases."),
-    methods: Optional[str] = typer.Option(None, "--methods", help="Comma-separated methods; the reference agents oracle and random are valid too."),
+    methods: Optional[str] = typer.Option(None, "--methods", help="Comma-separated methods; the reference agents oracle and random are valid too, and PPO: ppo (plain) or ppo+METHOD (PPO on the frozen encoder of the METHOD run of the same env and seed, OUT/<env>/METHOD-<preset>-s<seed>: a trial of this sweep, run first, or an existing finished run)."),
     seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds: 0-4, 0,2,5 or a mix (default 0)."),
     preset: Optional[str] = typer.Option(None, "--preset", help="Preset of every trial (default paper)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a config value of every trial, e.g. --set iterations=5 (repeatable)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Root of the run directories, OUT/<env>/<method>-<preset>-s<seed> (default runs)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a config value of every model-based and reference trial, e.g. --set iterations=5 (repeatable)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Root of the run directories, OUT/<env>/<method>-<preset>-s<seed> (default runs); PPO: OUT/<env>/ppo[+METHOD]-<ppo preset>-s<seed>."),
+    ppo_preset: Optional[str] = typer.Option(None, "--ppo-preset", help="PPO preset of the ppo trials: paper, fast or smoke (default: --preset where that is one of them, else fast)."),
+    ppo_set: list[str] = typer.Option([], "--ppo-set", help="Override a PPO config value of every ppo trial, e.g. --ppo-set total_steps=100000 (repeatable)."),
+    encoder_preset: Optional[str] = typer.Option(None, "--encoder-preset", help="ppo+METHOD: the preset of the encoder run (default --preset)."),
+    encoder_seed: Optional[int] = typer.Option(None, "--encoder-seed", help="ppo+METHOD: the seed of the encoder run (default: the PPO trial's seed)."),
+    encoder_root: Optional[Path] = typer.Option(None, "--encoder-root", help="ppo+METHOD: the root of the encoder runs, ROOT/<env>/METHOD-<preset>-s<seed> (default OUT)."),
     address: Optional[str] = typer.Option(None, "--address", help="An existing Ray cluster (HOST:PORT, ray://HOST:PORT or auto); default: an embedded local Ray sized to this machine."),
     max_concurrent: Optional[int] = typer.Option(None, "--max-concurrent", help="Trials at a time (default: as many as the CPUs allow, trials x torch_threads <= CPUs)."),
     max_failures: Optional[int] = typer.Option(None, "--max-failures", help="Retries of a failed trial, each resuming its run directory (default 2)."),
-    config: Optional[Path] = typer.Option(None, "--config", help="A sweep YAML (envs, methods, seeds, preset, set, out, ...); options given here override it."),
+    config: Optional[Path] = typer.Option(None, "--config", help="A sweep YAML (envs, methods, variants, seeds, preset, set, out, ppo_preset, ppo_set, encoder_preset, encoder_seed, encoder_root, ...); options given here override it."),
     make_report: bool = typer.Option(False, "--report", help="Write results.md and the plots (`domino report OUT`) after the sweep."),
 ) -> None:
     """Train every (env, method, seed) as a Ray Tune trial, one run directory each; rerunning skips finished
-    trials and resumes unfinished ones from their checkpoints."""
+    trials and resumes unfinished ones from their checkpoints. PPO trials (ppo, ppo+METHOD) run like
+    `domino train-ppo`; a ppo+METHOD trial whose encoder run is a trial of the same sweep runs after it."""
     try:
         from domino import config as C
         from domino.experiments.sweep import SweepError, load_sweep_file, run_sweep
@@ -243,7 +249,12 @@ def sweep(
                       preset if preset is not None else str(spec.get("preset", "paper")), overrides, root,
                       address=address, log=lambda m: typer.echo(m, err=True),
                       max_concurrent=max_concurrent if max_concurrent is not None else spec.get("max_concurrent"),
-                      max_failures=max_failures if max_failures is not None else int(spec.get("max_failures", 2)))
+                      max_failures=max_failures if max_failures is not None else int(spec.get("max_failures", 2)),
+                      ppo_preset=ppo_preset if ppo_preset is not None else spec.get("ppo_preset"),
+                      ppo_overrides={**spec.get("ppo_set", {}), **C.parse_overrides(ppo_set)},
+                      encoder_preset=encoder_preset if encoder_preset is not None else spec.get("encoder_preset"),
+                      encoder_seed=encoder_seed if encoder_seed is not None else spec.get("encoder_seed"),
+                      encoder_root=encoder_root if encoder_root is not None else spec.get("encoder_root"))
         except SweepError as exc:  # trials that failed after every retry (1), or Ctrl-C (130)
             from domino.experiments.sweep import SweepInterrupted
 

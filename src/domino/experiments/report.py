@@ -6,6 +6,12 @@ with the same planner settings: a ceiling at that budget) and the ``random`` row
 normalise every learned method's return per test setting,
 ``score_s = (R_s - R_random,s) / (R_oracle,s - R_random,s)``. ``oracle-context`` (the true confounders as
 the context) is a ceiling of learned contexts, not a competitor: every table marks it "(privileged)".
+
+PPO runs (``domino train-ppo``, ``kind: ppo``: rows ``ppo``, ``ppo+domino``, ...) have no planner, so no
+planner budget to match: they join every table of their env whose oracle and random rows were evaluated
+with the same protocol (``eval.settings`` and the episode length) and are normalised by that table's
+oracle/random rows, with a note saying so; where no such table exists they get a table of their own (raw
+returns, and the ``domino baseline`` commands that would write the missing rows).
 """
 
 from __future__ import annotations
@@ -50,6 +56,11 @@ class Run:
     records: list[dict] = field(repr=False)
     config: dict = field(repr=False)
 
+    @property
+    def is_ppo(self) -> bool:
+        """A ``domino train-ppo`` run (model-free: no planner budget)."""
+        return self.config.get("kind") == "ppo"
+
 
 ICEM_ONLY = ("noise_beta", "population_decay", "keep_elites")  # planner values that only iCEM reads
 
@@ -74,10 +85,16 @@ def planner_budget(cfg: Mapping[str, Any]) -> tuple:
     return tuple(sorted(planner.items())) + (("eval.settings", ev.get("settings")), ("eval.episode_length", length))
 
 
+def eval_protocol(budget: tuple) -> tuple:
+    """The evaluation-protocol part of a planner budget (``eval.settings``, ``eval.episode_length``): all that
+    a PPO run (no planner) shares with the oracle/random rows that normalise it."""
+    return tuple(kv for kv in budget if kv[0].startswith("eval."))
+
+
 def budget_text(budget: tuple) -> str:
     d = dict(budget)
     names = [k for k in _PLANNER_ORDER if k in d] + sorted(k for k in d if k not in _PLANNER_ORDER and not k.startswith("eval."))
-    planner = ", ".join(f"{k} {_fmt_value(d[k])}" for k in names)
+    planner = ", ".join(f"{k} {_fmt_value(d[k])}" for k in names) or "none (model-free PPO rows)"
     return f"{planner}; eval: {d.get('eval.settings')} settings, {d.get('eval.episode_length')}-step episodes"
 
 
@@ -217,21 +234,38 @@ def _baseline_entry(runs: list[Run]) -> dict | None:
 
 
 def _baseline_command(agent: str, env: str, preset: str, budget: tuple, out_root: Path | None) -> str:
-    """The ``domino baseline`` command that writes the missing rows at this budget."""
+    """The ``domino baseline`` command that writes the missing rows at this budget (a PPO-only group: at this
+    evaluation protocol, with ``preset``'s planner); its ``--out`` is a directory that does not exist yet or
+    holds that very config."""
+    import yaml
+
     from domino import config as C
     from domino.envs import env_info
 
     alias = env_info(env).alias
     cmd = f"domino baseline --agent {agent} --env {alias} --preset {preset} --seed 0"
+    sets: list[str] = []
     try:  # --set the budget fields where the runs differ from their preset
         ref = dict(planner_budget({**C.to_dict(C.build_config(env, "vanilla", preset)), "env": env}))
         for key, value in budget:
             if ref.get(key) != value:
-                cmd += f" --set {key if key.startswith('eval.') else 'planner.' + key}={_fmt_value(value)}"
+                sets.append(f"{key if key.startswith('eval.') else 'planner.' + key}={_fmt_value(value)}")
     except Exception:
         pass
+    cmd += "".join(f" --set {kv}" for kv in sets)
     if out_root is not None:
-        cmd += f" --out {Path(out_root) / alias / f'{agent}-{preset}-s0'}"
+        try:
+            wanted = C.to_dict(C.build_config(env, agent, preset, 0, C.parse_overrides(sets)))
+        except Exception:
+            wanted = None
+        for n in range(1, 100):
+            run = Path(out_root) / alias / (f"{agent}-{preset}-s0" if n == 1 else f"{agent}-{preset}-b{n}-s0")
+            try:
+                if not (run / "config.yaml").exists() or yaml.safe_load((run / "config.yaml").read_text()) == wanted:
+                    break
+            except Exception:  # noqa: BLE001 - an unreadable config: another name
+                pass
+        cmd += f" --out {run}"
     return cmd
 
 
@@ -245,6 +279,7 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
     method = runs[0].method
     entry: dict[str, Any] = {
         "label": method_label(method),
+        "ppo": runs[0].is_ppo,
         "privileged": method_label(method).endswith("(privileged)"),
         "seeds": [r.seed for r in runs],
         "runs": [str(r.path) for r in runs],
@@ -317,6 +352,10 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
     ``test_iqm`` (point, lo, hi: stratified-bootstrap 95 % intervals), ``train_scores`` [runs] and
     ``train_norm_mean`` (point, lo, hi), ``train_mode`` ("by setting" or "means").
 
+    PPO runs (no planner) are entries of every group of their env whose oracle and random rows have the PPO
+    run's evaluation protocol (``eval_protocol``), normalised by that group's rows (entry ``ppo``: True); PPO runs
+    without such a group form a group of their own (``budget``: the protocol only, not normalised).
+
     ``out_root``: where the suggested ``domino baseline ... --out`` commands put missing rows (default: the
     ``source`` folder, so that the next report finds them; ``None``/``False``: no ``--out``). ``reps`` bootstrap
     resamples from a ``numpy`` generator seeded with ``seed``: the same runs give the same report.
@@ -328,9 +367,23 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
         raise FileNotFoundError(f"no run directories with metrics under {str(source)!r}")
     from domino.envs import env_info
 
+    from domino import config as C
+
     groups: dict[tuple[str, tuple], list[Run]] = defaultdict(list)
+    ppo_runs: dict[tuple[str, tuple], list[Run]] = defaultdict(list)  # (env, evaluation protocol): PPO runs
     for r in runs:
-        groups[(r.env, r.budget)].append(r)
+        if r.is_ppo:
+            ppo_runs[(r.env, eval_protocol(r.budget))].append(r)
+        else:
+            groups[(r.env, r.budget)].append(r)
+    # the groups with both reference rows, per (env, protocol): each normalises the PPO runs of that protocol
+    normalising: dict[tuple[str, tuple], int] = defaultdict(int)
+    for (env, budget), members in groups.items():
+        if {"oracle", "random"} <= {r.method for r in members}:
+            normalising[(env, eval_protocol(budget))] += 1
+    for key in ppo_runs:
+        if key not in normalising:  # a group of PPO rows only
+            groups[key] = []
     out: dict[str, list[dict]] = defaultdict(list)
     for (env, budget), members in sorted(groups.items(), key=lambda kv: (kv[0][0], budget_text(kv[0][1]))):
         try:
@@ -344,6 +397,12 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
         random = _baseline_entry(by_method.get("random", []))
         learned = {m: rs for m, rs in sorted(by_method.items(), key=lambda kv: (kv[0] in PRIVILEGED_METHODS, kv[0]))
                    if m not in BASELINE_METHODS}
+        protocol = eval_protocol(budget)
+        ppo_here: dict[str, list[Run]] = defaultdict(list)
+        if not members or (oracle is not None and random is not None):
+            for r in ppo_runs.get((env, protocol), []):
+                ppo_here[r.method].append(r)
+        learned.update(sorted(ppo_here.items(), key=lambda kv: (method_label(kv[0]).endswith("(privileged)"), kv[0])))
         group: dict[str, Any] = {
             "env": env, "alias": alias, "budget": dict(budget), "budget_text": budget_text(budget),
             "normalised": oracle is not None and random is not None,
@@ -353,10 +412,29 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
         }
         if learned and not group["normalised"]:
             missing = [a for a in BASELINE_METHODS if group["baselines"][a] is None]
-            presets = [p for rs in learned.values() for r in rs for p in [r.preset]]
-            preset = max(set(presets), key=presets.count)
+            if members:
+                presets = [r.preset for rs in learned.values() for r in rs]
+            else:  # PPO rows only: a model-based preset (that of this env's model-based runs, if any)
+                presets = [r.preset for r in runs if r.env == env and not r.is_ppo]
+                presets = presets or [p if p in C.list_presets() else "fast" for rs in learned.values() for p in [rs[0].preset]]
+            preset = max(sorted(set(presets)), key=presets.count)
             cmds = " and ".join(f"`{_baseline_command(a, env, preset, budget, out_root or None)}`" for a in missing)
-            group["notes"].append(f"no oracle/random rows at this budget: run {cmds}; raw returns only.")
+            if members:
+                group["notes"].append(f"no oracle/random rows at this budget: run {cmds}; raw returns only.")
+            else:
+                group["notes"].append(f"no oracle/random rows with this evaluation protocol for the PPO rows (any "
+                                      f"planner budget's rows with the same protocol normalise them): run {cmds}; raw "
+                                      f"returns only.")
+        elif ppo_here:
+            d = dict(protocol)
+            n = normalising[(env, protocol)]
+            group["notes"].append(
+                f"{', '.join(method_label(m) for m in ppo_here)}: model-free PPO (no planner), normalised by this table's "
+                f"oracle/random rows (same env and evaluation protocol: {d.get('eval.settings')} settings, "
+                f"{d.get('eval.episode_length')}-step episodes)"
+                + (f"; they appear in each of the {n} tables of this env with that protocol, normalised by its own rows"
+                   if n > 1 else "")
+                + ". Their iteration is an evaluation (every `eval.every_steps` env steps), not a model-based iteration.")
         for m, e in group["methods"].items():
             if e["dropped_settings"]:
                 group["notes"].append(f"{e['label']}: settings not normalised (missing from a baseline, or oracle = "
@@ -442,9 +520,11 @@ def baseline_lines(group: Mapping[str, Any]) -> dict[str, dict[str, float]]:
 
 
 def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, title: str = "",
-                         baselines: Mapping[str, Mapping[str, float]] | None = None) -> Path:
+                         baselines: Mapping[str, Mapping[str, float]] | None = None,
+                         curves: tuple = CURVES) -> Path:
     """One panel per curve (test return, train return, test prediction error) vs iteration; mean ± std over seeds.
-    ``baselines`` ({label: {"test_return": v, "train_return": v}}) are drawn as dashed horizontal lines."""
+    ``baselines`` ({label: {"test_return": v, "train_return": v}}) are drawn as dashed horizontal lines;
+    ``curves``: a subset of ``CURVES`` (PPO runs: the returns only)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -453,7 +533,7 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
 
     from matplotlib.ticker import LogLocator, StrMethodFormatter
 
-    fig, axes = plt.subplots(1, len(CURVES), figsize=(5 * len(CURVES), 3.8))
+    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.8))
     first = [next(iter([d] if isinstance(d, Path) else d)) for d in runs.values()][:1]
     length = _eval_length(first[0]) if first else None
     ylabels = {"test_return": f"return per {length}-step episode" if length else "return per episode",
@@ -464,7 +544,7 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
         dirs = [dirs] if isinstance(dirs, Path) else list(dirs)
         steps = _curves(dirs, "env_steps").mean(0)  # env steps collected after each iteration
         steps_of_it = steps if steps_of_it is None or len(steps) > len(steps_of_it) else steps_of_it
-        for ax, (key, name) in zip(axes, CURVES):
+        for ax, (key, name) in zip(axes, curves):
             y = _curves(dirs, key)
             mean = y.mean(0)
             line, = ax.plot(steps, mean, marker="o", label=f"{label} (n={len(dirs)})" if len(dirs) > 1 else label)
@@ -487,7 +567,7 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
             top.xaxis.set_major_locator(MaxNLocator(integer=True))
     styles = {"oracle": "black", "random": "grey"}
     for label, values in (baselines or {}).items():
-        for ax, (key, _) in zip(axes, CURVES):
+        for ax, (key, _) in zip(axes, curves):
             if key in values and values[key] is not None and np.isfinite(values[key]):
                 ax.axhline(values[key], linestyle="--", linewidth=1.2, color=styles.get(label.split(" ")[0]), label=label)
     axes[0].legend(fontsize=8)
@@ -585,20 +665,29 @@ def returns_table(runs: Mapping[str, Path]) -> str:
 
 
 def _iteration_table(group: Mapping[str, Any]) -> list[str]:
-    """Per-iteration test return of the learned methods (baselines have one iteration: they are the lines)."""
-    methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values()}
-    n_it = min(_curves(d, "test_return").shape[1] for d in methods.values())
-    md = ["Test-split return (mean ± std over seeds) per iteration:\n",
-          "| method | seeds | " + " | ".join(str(i) for i in range(n_it)) + " |",
-          "|---|---:|" + "---:|" * n_it]
-    for label, dirs in methods.items():
-        y = _curves(dirs, "test_return")[:, :n_it]
-        md.append(f"| {label} | {len(dirs)} | " + " | ".join(f"{a:.1f} ± {s:.1f}" for a, s in zip(y.mean(0), y.std(0))) + " |")
-    errs = []
-    for label, dirs in methods.items():
-        v = _curves(dirs, "pred_error_test")[:, n_it - 1]
-        errs.append(f"{label} {np.nanmean(v):.4g}" if np.isfinite(v).any() else f"{label} n/a")
-    md.append("\nOne-step prediction error on test-split episodes (mean over seeds), last iteration: " + ", ".join(errs))
+    """Per-iteration test return of the learned methods (baselines have one iteration: they are the lines); the
+    PPO rows in a table of their own (their iterations are evaluations, every ``eval.every_steps`` env steps)."""
+    md: list[str] = []
+    for ppo in (False, True):
+        methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if e.get("ppo") == ppo}
+        if not methods:
+            continue
+        n_it = min(_curves(d, "test_return").shape[1] for d in methods.values())
+        head = ("PPO test-split return (mean ± std over seeds) per evaluation (every `eval.every_steps` env steps):\n"
+                if ppo else "Test-split return (mean ± std over seeds) per iteration:\n")
+        md += [("\n" if md else "") + head,
+               "| method | seeds | " + " | ".join(str(i) for i in range(n_it)) + " |",
+               "|---|---:|" + "---:|" * n_it]
+        for label, dirs in methods.items():
+            y = _curves(dirs, "test_return")[:, :n_it]
+            md.append(f"| {label} | {len(dirs)} | " + " | ".join(f"{a:.1f} ± {s:.1f}" for a, s in zip(y.mean(0), y.std(0))) + " |")
+        if ppo:
+            continue
+        errs = []
+        for label, dirs in methods.items():
+            v = _curves(dirs, "pred_error_test")[:, n_it - 1]
+            errs.append(f"{label} {np.nanmean(v):.4g}" if np.isfinite(v).any() else f"{label} n/a")
+        md.append("\nOne-step prediction error on test-split episodes (mean over seeds), last iteration: " + ", ".join(errs))
     return md
 
 
@@ -622,10 +711,18 @@ def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> s
                 continue
             md += _iteration_table(group)
             suffix = "" if len(plotted) <= 1 else f"_budget{i + 1}"
-            methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values()}
-            png = plot_learning_curves(methods, out / f"{env.replace('/', '_')}{suffix}_learning_curves.png",
-                                       title=env, baselines=baseline_lines(group))
-            md.append(f"\n![learning curves]({png.name})\n")
+            methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if not e["ppo"]}
+            ppo_methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if e["ppo"]}
+            if methods:
+                png = plot_learning_curves(methods, out / f"{env.replace('/', '_')}{suffix}_learning_curves.png",
+                                           title=env, baselines=baseline_lines(group))
+                md.append(f"\n![learning curves]({png.name})\n")
+            if ppo_methods:  # env steps of PPO (~1e5) and of the model-based loop (~1e3-1e4) apart: a figure of their own
+                png = plot_learning_curves(ppo_methods, out / f"{env.replace('/', '_')}{suffix}_ppo_learning_curves.png",
+                                           title=f"{env}, PPO", baselines=baseline_lines(group), curves=CURVES[:2])
+                md.append(f"\n![PPO learning curves]({png.name})\n")
+            if not methods:
+                continue
             err_png = plot_pred_error(methods, out / f"{env.replace('/', '_')}{suffix}_pred_error.png", title=env)
             if err_png is not None:
                 md.append("One-step prediction error on the test-split evaluation episodes per iteration (appendix E.1; "

@@ -192,8 +192,15 @@ def load_run_config(run_dir: Path) -> C.RunConfig:
         data = yaml.safe_load(path.read_text())
         if not isinstance(data, dict):
             raise ValueError("not a mapping")
-        return C.from_dict(data)
     except (yaml.YAMLError, ValueError) as exc:
+        raise RunDirError(f"corrupt {path}: {str(exc).splitlines()[0]}") from exc
+    if data.get("kind") == "ppo":  # a `domino train-ppo` run directory (domino.training.ppo)
+        raise RunDirError(f"{str(run_dir)!r} is a PPO run directory (made by `domino train-ppo`), not a model-based "
+                          f"one: resume or extend it with `domino train-ppo --out {run_dir}`; `domino evaluate "
+                          f"{run_dir}` evaluates it")
+    try:
+        return C.from_dict(data)
+    except ValueError as exc:
         raise RunDirError(f"corrupt {path}: {str(exc).splitlines()[0]}") from exc
 
 

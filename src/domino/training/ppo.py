@@ -865,6 +865,14 @@ def load_ppo_config(run_dir: str | Path) -> PPOConfig:
         raise RunDirError(f"{str(run_dir)!r} is not a run directory (no {CONFIG})")
     try:
         data = yaml.safe_load(path.read_text())
+        if isinstance(data, dict) and data.get("kind") is None and C.is_baseline(str(data.get("method"))):
+            raise RunDirError(f"{str(run_dir)!r} is a {data['method']!r} reference-agent run directory (made by "
+                              f"`domino baseline`), not a PPO one; give `domino train-ppo` another --out")
+        if isinstance(data, dict) and data.get("kind") is None and "method" in data and "planner" in data:
+            raise RunDirError(f"{str(run_dir)!r} is a model-based run directory (made by `domino train` or `domino "
+                              f"baseline`), not a PPO one: resume it with `domino train --out {run_dir}`; to condition "
+                              f"PPO on its encoder, give it as `domino train-ppo --env ENV --encoder {run_dir}` with "
+                              f"another --out")
         if not isinstance(data, dict) or data.get("kind") != "ppo":
             raise ValueError("not a PPO run config (no `kind: ppo`)")
         return ppo_from_dict(data)
