@@ -434,3 +434,36 @@ def test_ppo_rows_join_every_budget_of_their_protocol_and_the_report_shows_them(
     for suffix in ("_budget1", "_budget2", "_budget3"):  # PPO curves per table; model-based ones where there are any
         assert (ppo_root / f"domino_Pendulum-m-l-v0{suffix}_ppo_learning_curves.png").stat().st_size > 10_000
         assert (ppo_root / f"domino_Pendulum-m-l-v0{suffix}_learning_curves.png").exists() == (suffix != "_budget1")
+
+
+def test_paired_differences_are_same_seed_differences_by_hand(root: Path) -> None:
+    text = report(root, reps=50)
+    # domino (seeds 0-2) vs tmcl (seeds 0, 1): seed 0 -705 - (-205) = -500, seed 1 -455 - (-1205) = 750;
+    # normalised run means 0.5 - 1 = -0.5 and 0.75 - 0 = 0.75
+    d = np.array([-500.0, 750.0])
+    n = np.array([-0.5, 0.75])
+    row = next(line for line in text.splitlines() if line.startswith("| domino − tmcl |"))
+    assert row == f"| domino − tmcl | 2 | {d.mean():.1f} ± {d.std():.1f} | {n.mean():.2f} ± {n.std():.2f} | 1/2 |"
+    # vanilla is at another budget (its own group, one seed): no "− vanilla" pairs in this one
+    assert "− vanilla |" not in text
+
+
+def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
+    from domino.experiments.report import run_cost
+
+    run = write_run(tmp_path, "domino", 0, [{S1: -1.0}] * 2, [-1.0] * 2)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())  # demo: 4 episodes of 200 steps, 4 envs per batch
+    assert (cfg["collect"]["episodes"], cfg["collect"]["num_envs"], cfg["collect"]["episode_length"]) == (4, 4, 200)
+    recs = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    for rec, (collect, plan, train, ev) in zip(recs, ((2.0, None, 4.0, 1.0), (10.0, 40.0, 6.0, 3.0))):
+        rec.update(collect_s=collect, plan_ms_per_step=plan, train_s=train, eval_s=ev, env_steps=800 * (rec["iteration"] + 1),
+                   wall_s=30.0)
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    cost = run_cost(run)
+    steps = 1600.0  # 2 iterations x 4 episodes x 200 steps
+    planning = 40.0e-3 * 200  # the second iteration: 200 control steps of one batch at 40 ms
+    assert cost["planning"] == pytest.approx(1000 * planning / steps)
+    assert cost["env_and_rest"] == pytest.approx(1000 * (12.0 - planning) / steps)
+    assert cost["model_update"] == pytest.approx(1000 * 10.0 / steps)
+    assert cost["evaluation"] == pytest.approx(1000 * 4.0 / steps)
+    assert cost["wall"] == pytest.approx(1000 * 30.0 / steps) and cost["wall_min"] == pytest.approx(0.5)

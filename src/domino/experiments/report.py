@@ -286,6 +286,7 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
         "presets": sorted({r.preset for r in runs}),
         "iteration": int(recs[0].get("iteration", n_it - 1)),
         "test_return": _mean_std(_num(rec["test_return"]) for rec in recs),
+        "test_returns": [_num(rec["test_return"]) for rec in recs],
         "train_return": _mean_std(_num(rec.get("train_return")) for rec in recs),
         "test_by_setting": {s: _mean_std(v) for s, v in sorted(by_setting.items())},
         "pred_error_test": float(np.nanmean([_num(rec.get("pred_error_test")) for rec in recs]))
@@ -691,6 +692,78 @@ def _iteration_table(group: Mapping[str, Any]) -> list[str]:
     return md
 
 
+CONTEXT_BASE = "vanilla"  # the context-free row the paired differences are taken against
+
+
+def _paired_table(group: Mapping[str, Any]) -> list[str]:
+    """Same-seed differences of the last-iteration test return (and normalised test score) between model-based
+    rows: every other method minus vanilla, and DOMINO minus every other context method; mean ± std over the
+    seeds both rows have."""
+    rows = {e["label"]: e for e in group["methods"].values() if not e["ppo"]}
+    pairs = [(a, CONTEXT_BASE) for a in rows if a != CONTEXT_BASE and CONTEXT_BASE in rows]
+    pairs += [("domino", b) for b in rows if "domino" in rows and b not in ("domino", CONTEXT_BASE)]
+    lines = []
+    for a, b in pairs:
+        ea, eb = rows[a], rows[b]
+        common = sorted(set(ea["seeds"]) & set(eb["seeds"]))
+        if len(common) < 2 or ea["iteration"] != eb["iteration"]:  # e.g. unfinished runs: not comparable
+            continue
+        ia, ib = ([e["seeds"].index(s) for s in common] for e in (ea, eb))
+        d_ret = [ea["test_returns"][i] - eb["test_returns"][j] for i, j in zip(ia, ib)]
+        d_norm = ([float(np.mean(ea["test_scores"][i]) - np.mean(eb["test_scores"][j])) for i, j in zip(ia, ib)]
+                  if ea["test_scores"] is not None and eb["test_scores"] is not None else None)
+        norm = "–" if d_norm is None else "{:.2f} ± {:.2f}".format(*_mean_std(d_norm))
+        lines.append(f"| {a} − {b} | {len(common)} | {_pm(_mean_std(d_ret))} | {norm} "
+                     f"| {sum(d > 0 for d in d_ret)}/{len(common)} |")
+    if not lines:
+        return []
+    return ["\nPaired differences at the last iteration (same seed; mean ± std over the seeds both rows have):\n",
+            "| pair | seeds | test return | test normalised mean | seeds with a > b |", "|---|---:|---:|---:|---:|", *lines]
+
+
+def run_cost(run_dir: Path) -> dict[str, float] | None:
+    """Milliseconds per collected env step of a model-based run, split into planning while collecting (from
+    ``plan_ms_per_step`` × the episode length, per batch of ``collect.num_envs`` envs), the rest of collecting
+    (env stepping, the encoder, bookkeeping), model update, evaluation, and the wall clock; None without data."""
+    import yaml
+
+    records = read_metrics(run_dir)
+    cfg = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
+    if not records or cfg.get("kind") == "ppo" or "collect" not in cfg or not records[-1].get("env_steps"):
+        return None
+    steps = float(records[-1]["env_steps"])
+    length, num_envs = float(cfg["collect"]["episode_length"] if isinstance(cfg["collect"]["episode_length"], (int, float))
+                             else records[0]["env_steps"] / max(cfg["collect"]["episodes"], 1)), cfg["collect"]["num_envs"]
+    batches = cfg["collect"]["episodes"] / num_envs  # rollout batches per iteration
+    collect = sum(_num(r.get("collect_s")) for r in records)
+    planning = sum(_num(r["plan_ms_per_step"]) / 1000 * length * batches for r in records if r.get("plan_ms_per_step"))
+    ms = 1000.0 / steps
+    return {"planning": planning * ms, "env_and_rest": (collect - planning) * ms,
+            "model_update": sum(_num(r.get("train_s")) for r in records) * ms,
+            "evaluation": sum(_num(r.get("eval_s")) for r in records) * ms,
+            "wall": _num(records[-1].get("wall_s")) * ms, "wall_min": _num(records[-1].get("wall_s")) / 60}
+
+
+def _cost_table(group: Mapping[str, Any]) -> list[str]:
+    """Per model-based row: mean over seeds of ``run_cost``."""
+    keys = ("planning", "env_and_rest", "model_update", "evaluation", "wall")
+    lines = []
+    for e in group["methods"].values():
+        costs = [c for c in (run_cost(Path(p)) for p in e["runs"]) if c is not None]
+        if not costs:
+            continue
+        mean = {k: float(np.mean([c[k] for c in costs])) for k in (*keys, "wall_min")}
+        lines.append(f"| {e['label']} | {len(costs)} | " + " | ".join(f"{mean[k]:.1f}" for k in keys)
+                     + f" | {mean['wall_min']:.1f} |")
+    if not lines:
+        return []
+    return ["\nCost per collected env step (ms, mean over seeds; planning ≈ `plan_ms_per_step` × episode length per "
+            "batch of envs; the rest of collecting = env stepping, encoder, bookkeeping; timings depend on the CPU "
+            "and on what else runs):\n",
+            "| method | seeds | planning (collect) | env + rest | model update | evaluation | wall | wall per run (min) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|", *lines]
+
+
 def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> str:
     """``results.md`` and one learning-curve PNG per env (and planner budget), written to ``out`` (default:
     ``root``); returns the markdown. Per env and budget: the normalised-score summary (oracle and random rows on
@@ -710,6 +783,8 @@ def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> s
             if not group["methods"]:
                 continue
             md += _iteration_table(group)
+            md += _paired_table(group)
+            md += _cost_table(group)
             suffix = "" if len(plotted) <= 1 else f"_budget{i + 1}"
             methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if not e["ppo"]}
             ppo_methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if e["ppo"]}
