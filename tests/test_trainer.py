@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from domino.data import Episode, TrajectoryStore, history_from_arrays
 from domino.methods import model_config
 from domino.training.trainer import Trainer
 
-from toy_data import ACT, OBS, SPEC
+from toy_data import ACT, OBS, SPEC, rotation_store
 from toy_data import toy_store as synthetic_store
 TINY = dict(
     hidden_size=16, num_layers=2, weight_decay=(1e-5, 2e-5, 3e-5), encoder_hidden=(16, 16, 8), history=4, future=3,
@@ -502,3 +503,121 @@ def test_early_stopping_stops_and_restores_the_best_weights() -> None:
             assert after == scores[best - 1] == min(scores)
         assert min(scores[best:]) >= after  # nothing after the best epoch beat it
     assert "holdout_nll" not in _trainer("tmcl").train(store, epochs=1)[0]  # off by default: today's keys
+
+
+# ---- issue 8: contexts must beat the same 3-head model without one ---------------------------------------------
+# Data: toy_data.rotation_store, 12 envs whose action is rotated by φ = 0°, 30°, ..., 330° (3 random-action
+# episodes of 40 steps each to train, data seed 0; 1 held-out episode per env, data seed 1: in-range settings,
+# new episodes). The context-free reference is the SAME model without a context: model_config("vanilla",
+# num_heads=3) = T-MCL's 3-head multiple-choice ensemble, its training and its causal head choice, no encoder.
+# Budget for every model: TINY with 2 x 64 SiLU layers, encoder 32-32, batch 64, lr 3e-3; warm-up 3 epochs + 100 epochs
+# (23 batches each); ~6 s (no context), ~8 s (tmcl), ~12 s (domino) on one core.
+ROTATION = dict(TINY, hidden_size=64, batch_size=64, lr=3e-3, encoder_hidden=(32, 32))
+NO_CONTEXT = ("vanilla", dict(num_heads=3))  # the context method's model and heads, no context
+
+
+@functools.lru_cache(maxsize=None)
+def _rotation_stores() -> tuple[TrajectoryStore, TrajectoryStore]:
+    return rotation_store(seed=0), rotation_store(episodes=1, seed=1)
+
+
+@functools.lru_cache(maxsize=None)
+def _rotation_trainer(method: str, seed: int = 0, **kw) -> Trainer:
+    """A trainer fitted on the rotation store (cached: the tests share the context-free reference; don't train it)."""
+    train, _ = _rotation_stores()
+    tr = Trainer(model_config(method, **{**ROTATION, **kw}), OBS, ACT, SPEC, seed=seed)
+    tr.train(train, epochs=3)  # multiple-choice warm-up
+    tr.train(train, epochs=100)
+    return tr
+
+
+def _error_with_context(tr: Trainer, store: TrajectoryStore, context: torch.Tensor) -> float:
+    """``one_step_error`` with every window's context replaced by ``context`` [C] (the encoder bypassed)."""
+    wm = tr.world_model
+    wm.encode = lambda history: context.expand(history.mask.shape[0], -1)
+    try:
+        return tr.one_step_error(store)
+    finally:
+        del wm.encode
+
+
+def _probe_r2(tr: Trainer, train: TrajectoryStore, test: TrajectoryStore) -> float:
+    """Linear probe (ridge 1e-3 on standardised contexts) of (cos φ, sin φ): fit on the train contexts,
+    R² on the held-out ones (mean of the two), full history windows only (t >= history); 0 without a context."""
+    h = tr.config.history
+
+    def rows(store: TrajectoryStore) -> tuple[np.ndarray, np.ndarray]:
+        ctx = tr.contexts(store)[0].numpy().astype(np.float64)
+        full = np.concatenate([np.arange(ep.length) >= h for ep in store.episodes])
+        phi = np.concatenate([np.full(ep.length, ep.confounders["angle"]) for ep in store.episodes])
+        return ctx[full], np.stack([np.cos(phi), np.sin(phi)], 1)[full]
+
+    (x, y), (xt, yt) = rows(train), rows(test)
+    if x.shape[1] == 0:
+        return 0.0
+    mu, sd = x.mean(0), x.std(0) + 1e-8
+    a, at = (np.c_[(v - mu) / sd, np.ones(len(v))] for v in (x, xt))
+    w = np.linalg.solve(a.T @ a + 1e-3 * np.eye(a.shape[1]), a.T @ y)
+    return float(np.mean(1 - ((at @ w - yt) ** 2).sum(0) / ((yt - yt.mean(0)) ** 2).sum(0)))
+
+
+def _check_context_helps(tr: Trainer, ratio_bar: float, r2_floor: float, ablation_bar: float) -> dict[str, float]:
+    """The three checks of a context method against the context-free 3-head reference (AssertionError)."""
+    train, test = _rotation_stores()
+    base = _rotation_trainer(NO_CONTEXT[0], **NO_CONTEXT[1])
+    assert base.world_model.context_size == 0 and base.world_model.num_heads == tr.world_model.num_heads == 3
+    got = dict(err=tr.one_step_error(test), base=base.one_step_error(test), r2=_probe_r2(tr, train, test))
+    ctx = tr.contexts(train)[0]
+    got["zeros"] = _error_with_context(tr, test, torch.zeros(ctx.shape[1]))
+    got["mean_ctx"] = _error_with_context(tr, test, ctx.mean(0))  # one context for every window: no information
+    assert got["err"] < ratio_bar * got["base"], got  # beats the same model without a context (heads alone)
+    assert got["r2"] > r2_floor, got  # the context encodes the confounder
+    assert got["err"] < ablation_bar * min(got["zeros"], got["mean_ctx"]), got  # and the model uses it
+    return got
+
+
+def test_tmcl_context_beats_the_same_model_without_one() -> None:
+    """T-MCL's learned context vs the same 3-head model without a context (see ROTATION for data and budget).
+
+    Measured, model seeds 0-4 (data seed 0 = this test's data; in brackets a second draw, data seeds 10/11):
+      context-free 3-head error 0.00642 0.00680 0.00552 0.00696 0.00639 [0.0060 0.0091 0.0088 0.0063 0.0105]
+      tmcl / context-free       0.25 0.20 0.29 0.22 0.26  (max 0.29)  [0.44 0.32 0.31 0.39 0.32]   bar 0.6
+      probe R² of (cos φ, sin φ) 0.58 0.71 0.52 0.64 0.59 (min 0.52)  [0.56 0.47 0.58 0.48 0.49]   floor 0.3
+      (an untrained encoder: R² 0.002-0.021)
+      tmcl / tmcl with its context zeroed or replaced by the mean train context: max 0.26 [0.49]  bar 0.6
+    A context-free model fails all three checks (verified: the 3-head model at seeds 1-4 scores 0.86-1.08× the
+    reference, R² 0, no change when its "context" is replaced; tmcl / domino trained and scored with their
+    contexts multiplied by 0 inside WorldModel.encode_heads: 0.89× / 0.99×, R² 0).
+    """
+    _check_context_helps(_rotation_trainer("tmcl"), ratio_bar=0.6, r2_floor=0.3, ablation_bar=0.6)
+
+
+def test_domino_context_beats_the_same_model_without_one() -> None:
+    """DOMINO (N = 2 contexts of 3, NCE on) vs the same 3-head model without a context (ROTATION: data, budget).
+
+    Measured, model seeds 0-4 (data seed 0 = this test's data; in brackets data seeds 10/11):
+      domino / context-free      0.24 0.23 0.28 0.20 0.22  (max 0.28)  [0.64 0.36 0.41 0.43 0.33]  bar 0.6
+      probe R² of (cos φ, sin φ) 0.89 0.89 0.90 0.89 0.91  (min 0.89)  [0.84 0.77 0.88 0.90 0.85]  floor 0.6
+      (an untrained encoder: R² 0.01-0.07)
+      domino / domino with its context zeroed or the mean train context: max 0.30 [0.55]  bar 0.7
+    At 60 epochs instead of 100 DOMINO is not reliable (0.30-0.48 on data seed 0, 0.46-1.20 on data seed 10).
+    The MI term does not lower the error (issue 8): DOMINO / DOMINO with nce_weight=0 = 0.99 1.03 1.25 1.01
+    1.38 [1.25 1.01 1.30 1.11 1.33], so no such assertion; it raises the probe R² (nce_weight=0: 0.50-0.71
+    [0.46-0.60]), see test_mi_term_makes_domino_contexts_decodable.
+    """
+    _check_context_helps(_rotation_trainer("domino"), ratio_bar=0.6, r2_floor=0.6, ablation_bar=0.7)
+
+
+@pytest.mark.slow
+def test_mi_term_makes_domino_contexts_decodable() -> None:
+    """DOMINO's MI term makes its contexts linearly decodable; it does not (yet) lower the one-step error.
+
+    Measured (ROTATION, seeds 0-4, data seed 0 [10/11]): probe R² DOMINO 0.89-0.91 [0.77-0.90] vs nce_weight=0
+    0.50-0.71 [0.46-0.60], gap >= 0.19 [0.25]; error DOMINO / nce_weight=0 0.99-1.38 [1.01-1.33]. Once the MI
+    term lowers the error, add ``err(domino) < err(nce_weight=0)`` here (issue 8). ~12 s on one core
+    after test_domino_context_beats_the_same_model_without_one (its DOMINO trainer is cached), ~25 s alone.
+    """
+    train, test = _rotation_stores()
+    r2 = {name: _probe_r2(tr, train, test) for name, tr in (
+        ("domino", _rotation_trainer("domino")), ("nce_weight=0", _rotation_trainer("domino", nce_weight=0.0)))}
+    assert r2["domino"] > r2["nce_weight=0"] + 0.1, r2

@@ -29,3 +29,28 @@ def toy_store(num_envs: int = 3, episodes: int = 2, T: int = 25, seed: int = 0) 
             store.add(Episode(np.array(obs, np.float32), np.array(act, np.float32), np.zeros(T, np.float32),
                               f"k={k}", {"k": k}))
     return store
+
+
+def rotation_store(num_envs: int = 12, episodes: int = 3, T: int = 40, seed: int = 0) -> TrajectoryStore:
+    """The toy dynamics with the action ROTATED by an env angle φ_v = 2π v / ``num_envs`` instead of scaled by k.
+
+    s' = s + 0.1 tanh(W s) + 0.2 [R(φ) a, R(φ) a]; env_key ``phi=...``, confounder ``angle`` = φ. The angles
+    cover the circle, so a few multiple-choice heads (each one fixed rotation) cannot stand in for a context.
+    """
+    W = np.random.default_rng(1234).normal(size=(OBS, OBS)) * 0.5  # the same W as toy_store
+    rng = np.random.default_rng(seed)
+    store = TrajectoryStore()
+    for v in range(num_envs):
+        phi = 2 * np.pi * v / num_envs
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        for _ in range(episodes):
+            s = rng.normal(size=OBS)
+            obs, act = [s], []
+            for _ in range(T):
+                a = rng.uniform(-1, 1, ACT)
+                s = s + 0.1 * np.tanh(W @ s) + 0.2 * np.concatenate([rot @ a, rot @ a])
+                obs.append(s)
+                act.append(a)
+            store.add(Episode(np.array(obs, np.float32), np.array(act, np.float32), np.zeros(T, np.float32),
+                              f"phi={phi:.4f}", {"angle": float(phi)}))
+    return store
