@@ -16,7 +16,7 @@ from domino.training.loop import evaluate_run, read_metrics, train
 runner = CliRunner()
 LEARNED_KEYS = {"iteration", "env_steps", "wall_s", "train_return", "train_return_by_setting", "test_return",
                 "test_return_by_setting", "pred_error_test", "collect_s", "train_s", "eval_s", "plan_ms_per_step",
-                "eval_plan_ms_per_step"}
+                "plan_s", "eval_plan_ms_per_step"}
 SHORT = ["collect.episode_length=10", "eval.episode_length=12"]
 
 

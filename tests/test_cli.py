@@ -141,7 +141,7 @@ def test_nan_loss_is_one_error_line_then_a_clean_rerun(tmp_path, monkeypatch):
     ref = train(C.build_config("pendulum-m-l", "vanilla", "smoke", 0, C.parse_overrides(
         ["iterations=2", "collect.episode_length=10", "eval.episode_length=5"])), tmp_path / "ref", progress=False,
         log=lambda m: None)
-    timing = {"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "eval_plan_ms_per_step"}
+    timing = {"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "plan_s", "eval_plan_ms_per_step"}
     assert [{k: v for k, v in r.items() if k not in timing} for r in read_metrics(out)] == \
         [{k: v for k, v in r.items() if k not in timing} for r in json.loads(json.dumps(ref))]
 

@@ -467,3 +467,9 @@ def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
     assert cost["model_update"] == pytest.approx(1000 * 10.0 / steps)
     assert cost["evaluation"] == pytest.approx(1000 * 4.0 / steps)
     assert cost["wall"] == pytest.approx(1000 * 30.0 / steps) and cost["wall_min"] == pytest.approx(0.5)
+    # runs that record plan_s (the agent's time while collecting) use it instead of the estimate
+    for rec, plan_s in zip(recs, (0.5, 7.0)):
+        rec["plan_s"] = plan_s
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    assert run_cost(run)["planning"] == pytest.approx(1000 * 7.5 / steps)
+    assert run_cost(run)["env_and_rest"] == pytest.approx(1000 * (12.0 - 7.5) / steps)

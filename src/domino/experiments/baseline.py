@@ -76,6 +76,7 @@ def run_baseline(cfg: C.RunConfig, run_dir: str | Path, progress: bool = False,
         "train_s": 0.0,
         "eval_s": round(eval_s, 3),
         "plan_ms_per_step": None,
+        "plan_s": 0.0,
     }
     atomic_write_text(run_dir / METRICS, json.dumps(record, sort_keys=True) + "\n")  # one line, all or nothing
     log(f"{run_dir}: {cfg.method} test_return {record['test_return']:.2f}, train_return {record['train_return']:.2f} "

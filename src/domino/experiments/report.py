@@ -722,9 +722,10 @@ def _paired_table(group: Mapping[str, Any]) -> list[str]:
 
 
 def run_cost(run_dir: Path) -> dict[str, float] | None:
-    """Milliseconds per collected env step of a model-based run, split into planning while collecting (from
-    ``plan_ms_per_step`` × the episode length, per batch of ``collect.num_envs`` envs), the rest of collecting
-    (env stepping, the encoder, bookkeeping), model update, evaluation, and the wall clock; None without data."""
+    """Milliseconds per collected env step of a model-based run, split into planning while collecting (``plan_s``;
+    runs older than that key: ``plan_ms_per_step`` × the episode length per batch of ``collect.num_envs`` envs,
+    an overestimate where episodes terminate early), the rest of collecting (env stepping, the encoder,
+    bookkeeping), model update, evaluation, and the wall clock; None without data."""
     import yaml
 
     records = read_metrics(run_dir)
@@ -736,7 +737,9 @@ def run_cost(run_dir: Path) -> dict[str, float] | None:
                              else records[0]["env_steps"] / max(cfg["collect"]["episodes"], 1)), cfg["collect"]["num_envs"]
     batches = cfg["collect"]["episodes"] / num_envs  # rollout batches per iteration
     collect = sum(_num(r.get("collect_s")) for r in records)
-    planning = sum(_num(r["plan_ms_per_step"]) / 1000 * length * batches for r in records if r.get("plan_ms_per_step"))
+    planning = sum(_num(r["plan_s"]) if "plan_s" in r else
+                   _num(r["plan_ms_per_step"]) / 1000 * length * batches if r.get("plan_ms_per_step") else 0.0
+                   for r in records)
     ms = 1000.0 / steps
     return {"planning": planning * ms, "env_and_rest": (collect - planning) * ms,
             "model_update": sum(_num(r.get("train_s")) for r in records) * ms,
@@ -757,8 +760,8 @@ def _cost_table(group: Mapping[str, Any]) -> list[str]:
                      + f" | {mean['wall_min']:.1f} |")
     if not lines:
         return []
-    return ["\nCost per collected env step (ms, mean over seeds; planning ≈ `plan_ms_per_step` × episode length per "
-            "batch of envs; the rest of collecting = env stepping, encoder, bookkeeping; timings depend on the CPU "
+    return ["\nCost per collected env step (ms, mean over seeds; planning = `plan_s` (older runs: ≈ `plan_ms_per_step` × "
+            "episode length per batch of envs); the rest of collecting = env stepping, encoder, bookkeeping; timings depend on the CPU "
             "and on what else runs):\n",
             "| method | seeds | planning (collect) | env + rest | model update | evaluation | wall | wall per run (min) |",
             "|---|---:|---:|---:|---:|---:|---:|---:|", *lines]

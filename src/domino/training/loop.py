@@ -340,6 +340,7 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
                 "train_s": round(train_s, 3),
                 "eval_s": round(eval_s, 3),
                 "plan_ms_per_step": None if random_actions else round(stats.plan_ms_per_step, 3),
+                "plan_s": round(stats.act_seconds, 3),  # time inside the agent while collecting
                 **{k: v for k, v in losses[-1].items()},
             }
             atomic_torch_save({"iteration": it, "trainer": trainer.state_dict(), "num_episodes": len(store),
