@@ -393,5 +393,17 @@ def test_planning_bench_times_the_fast_planners():
     rows = res["fast_rows"]
     assert [(r["kind"], r["num_envs"]) for r in rows] == [("cem", 2), ("icem", 2)]
     assert rows[0]["evaluations_per_step"] == 6 * 2 * 3 * 2 and rows[1]["evaluations_per_step"] == (8 + 6 + 1) * 3 * 2
-    assert all(r["ms_per_env_step"] > 0 for r in rows)
-    assert "icem 8×3×2 K2" in format_table(res)
+    assert all(r["ms_per_env_step"] > 0 and r["ratio_to_floor"] == r["ms_per_plan"] / r["floor_ms"] for r in rows)
+    assert "icem 8×3×2 K2" in format_table(res) and "x its floor" in format_table(res)
+
+
+def test_sequences_per_iteration_sum_to_the_evaluations_per_step():
+    from domino.bench.planning import sequences_per_iteration
+    from domino.planning import CEMConfig
+    from domino.planning.cem import evaluations_per_step
+
+    icem = CEMConfig(kind="icem", population=64, horizon=15, iterations=3, elites=8, noise_beta=0.25)
+    # N_i = floor(64 / 1.25^i) = 64, 51, 40 (floor 2K = 16); the first iteration also re-scores floor(0.3 * 8) = 2 kept
+    assert sequences_per_iteration(icem) == [66, 51, 40] and evaluations_per_step(icem) == 157
+    cem = CEMConfig(population=64, horizon=15, iterations=3, elites=8)
+    assert sequences_per_iteration(cem) == [64, 64, 64] and evaluations_per_step(cem) == 192

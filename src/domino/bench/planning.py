@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from domino.planning import CEMConfig, MPCAgent, matmul_precision, sample_candidates
 from domino.planning.cem import evaluations_per_step
+from domino.planning.icem import icem_populations, kept_count
 
 ENV_ID = "domino/HalfCheetah-m-d-v0"
 
@@ -88,6 +89,16 @@ def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -
                 torch.baddbmm(b_out, h, w_out)
             best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
     return 1e3 * best, 1e3 * best_cpu
+
+
+def sequences_per_iteration(config: CEMConfig) -> list[int]:
+    """Candidate sequences scored at each CEM iteration of a steady-state control step (they sum to
+    ``evaluations_per_step``): CEM ``population`` each; iCEM its decaying populations, the first plus the
+    shifted elites re-scored."""
+    if config.kind == "icem":
+        pops = icem_populations(config)
+        return [pops[0] + kept_count(config), *pops[1:]]
+    return [config.population] * config.iterations
 
 
 def _agent(setup: _Setup, cem: CEMConfig, num_envs: int, particles: int, precision: str, compile: bool,
@@ -191,16 +202,22 @@ def run(
                 agent = _agent(setup, fcfg, b, particles, precisions[0], False, seed)
                 _warm_up(agent, obs, fcfg)
                 agent.act(obs)  # the first step of an episode: from the second on iCEM re-scores its kept elites
-                best = best_cpu = float("inf")
-                for _ in range(repeats):
+                per_it = sequences_per_iteration(fcfg)
+                best = best_cpu = floor = float("inf")
+                for _ in range(repeats):  # alternate with the floor, as above
+                    f_wall = sum(_floor_ms(setup.model, b * n * particles // setup.model.ensemble_size, fcfg.horizon,
+                                           precisions[0], 1)[0] for n in per_it)
+                    floor = min(floor, f_wall)
                     c0 = time.process_time()
                     agent.act(obs)
                     best, best_cpu = min(best, agent.plan_ms), min(best_cpu, 1e3 * (time.process_time() - c0))
                 seqs = evaluations_per_step(fcfg)
+                assert seqs == sum(per_it), (seqs, per_it)
                 fast_rows.append({
                     "num_envs": b, "precision": precisions[0], **spec, "sequences_per_step": seqs,
                     "evaluations_per_step": seqs * fcfg.horizon * particles, "ms_per_plan": best,
-                    "ms_per_env_step": best / b, "cpu_ms_per_plan": best_cpu,
+                    "ms_per_env_step": best / b, "cpu_ms_per_plan": best_cpu, "floor_ms": floor,
+                    "ratio_to_floor": best / floor,
                 })
         agree_b = max(num_envs)
         agree_obs = np.random.default_rng(seed + 1).normal(size=(agree_b, setup.obs_dim)).astype(np.float32)
@@ -240,7 +257,8 @@ def format_table(result: dict) -> str:
     for r in result.get("fast_rows", []):
         lines.append(f"{r['kind']:>4} {r['population']}×{r['horizon']}×{r['iterations']} K{r['elites']} (B = {r['num_envs']}, "
                      f"{r['precision']} eager, {result['particles']} particles): {r['evaluations_per_step']:,} model "
-                     f"evaluations per env step, {r['ms_per_plan']:.1f} ms/plan, {r['ms_per_env_step']:.1f} ms/env-step "
+                     f"evaluations per env step, {r['ms_per_plan']:.1f} ms/plan, {r['ms_per_env_step']:.1f} ms/env-step, "
+                     f"{r.get('ratio_to_floor', float('nan')):.2f}x its floor "
                      f"(process CPU {r.get('cpu_ms_per_plan', float('nan')):.1f} ms/plan)")
     if any(r["compile"] and not r["compiled"] for r in result["rows"]):
         lines.append("eager* = compile requested but fell back to eager (see warnings in the JSON)")
