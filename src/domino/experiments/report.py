@@ -733,9 +733,11 @@ def run_cost(run_dir: Path) -> dict[str, float] | None:
     if not records or cfg.get("kind") == "ppo" or "collect" not in cfg or not records[-1].get("env_steps"):
         return None
     steps = float(records[-1]["env_steps"])
-    length, num_envs = float(cfg["collect"]["episode_length"] if isinstance(cfg["collect"]["episode_length"], (int, float))
-                             else records[0]["env_steps"] / max(cfg["collect"]["episodes"], 1)), cfg["collect"]["num_envs"]
-    batches = cfg["collect"]["episodes"] / num_envs  # rollout batches per iteration
+    collect_cfg = cfg["collect"]
+    length = collect_cfg["episode_length"]
+    if not isinstance(length, (int, float)):  # "reference": the env's release length, as collected
+        length = records[0]["env_steps"] / max(collect_cfg["episodes"], 1)
+    batches = collect_cfg["episodes"] / collect_cfg["num_envs"]  # rollout batches per iteration
     collect = sum(_num(r.get("collect_s")) for r in records)
     planning = sum(_num(r["plan_s"]) if "plan_s" in r else
                    _num(r["plan_ms_per_step"]) / 1000 * length * batches if r.get("plan_ms_per_step") else 0.0
