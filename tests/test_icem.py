@@ -398,12 +398,13 @@ def test_planning_bench_times_the_fast_planners():
 
 
 def test_sequences_per_iteration_sum_to_the_evaluations_per_step():
-    from domino.bench.planning import sequences_per_iteration
     from domino.planning import CEMConfig
-    from domino.planning.cem import evaluations_per_step
+    from domino.planning.cem import evaluations_per_step, sequences_per_iteration
 
     icem = CEMConfig(kind="icem", population=64, horizon=15, iterations=3, elites=8, noise_beta=0.25)
     # N_i = floor(64 / 1.25^i) = 64, 51, 40 (floor 2K = 16); the first iteration also re-scores floor(0.3 * 8) = 2 kept
     assert sequences_per_iteration(icem) == [66, 51, 40] and evaluations_per_step(icem) == 157
     cem = CEMConfig(population=64, horizon=15, iterations=3, elites=8)
     assert sequences_per_iteration(cem) == [64, 64, 64] and evaluations_per_step(cem) == 192
+    # the first control step of an episode has no shifted elites to re-score
+    assert sequences_per_iteration(icem, steady=False) == [64, 51, 40] and evaluations_per_step(icem, steady=False) == 155

@@ -20,8 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from domino.planning import CEMConfig, MPCAgent, matmul_precision, sample_candidates
-from domino.planning.cem import evaluations_per_step
-from domino.planning.icem import icem_populations, kept_count
+from domino.planning.cem import sequences_per_iteration
 
 ENV_ID = "domino/HalfCheetah-m-d-v0"
 
@@ -89,16 +88,6 @@ def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -
                 torch.baddbmm(b_out, h, w_out)
             best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
     return 1e3 * best, 1e3 * best_cpu
-
-
-def sequences_per_iteration(config: CEMConfig) -> list[int]:
-    """Candidate sequences scored at each CEM iteration of a steady-state control step (they sum to
-    ``evaluations_per_step``): CEM ``population`` each; iCEM its decaying populations, the first plus the
-    shifted elites re-scored."""
-    if config.kind == "icem":
-        pops = icem_populations(config)
-        return [pops[0] + kept_count(config), *pops[1:]]
-    return [config.population] * config.iterations
 
 
 def _agent(setup: _Setup, cem: CEMConfig, num_envs: int, particles: int, precision: str, compile: bool,
@@ -202,7 +191,7 @@ def run(
                 agent = _agent(setup, fcfg, b, particles, precisions[0], False, seed)
                 _warm_up(agent, obs, fcfg)
                 agent.act(obs)  # the first step of an episode: from the second on iCEM re-scores its kept elites
-                per_it = sequences_per_iteration(fcfg)
+                per_it = sequences_per_iteration(fcfg)  # steady state: the step timed below is not the episode's first
                 best = best_cpu = floor = float("inf")
                 for _ in range(repeats):  # alternate with the floor, as above
                     f_wall = sum(_floor_ms(setup.model, b * n * particles // setup.model.ensemble_size, fcfg.horizon,
@@ -211,8 +200,7 @@ def run(
                     c0 = time.process_time()
                     agent.act(obs)
                     best, best_cpu = min(best, agent.plan_ms), min(best_cpu, 1e3 * (time.process_time() - c0))
-                seqs = evaluations_per_step(fcfg)
-                assert seqs == sum(per_it), (seqs, per_it)
+                seqs = sum(per_it)
                 fast_rows.append({
                     "num_envs": b, "precision": precisions[0], **spec, "sequences_per_step": seqs,
                     "evaluations_per_step": seqs * fcfg.horizon * particles, "ms_per_plan": best,

@@ -258,14 +258,21 @@ def reset_state(state: Any, mask: torch.Tensor) -> Any:
     return forget_elites(state, mask)
 
 
-def evaluations_per_step(config: Any, steady: bool = True) -> int:
-    """Candidate sequences scored per env per control step (× horizon = model steps, × particles for TS-∞).
+def sequences_per_iteration(config: Any, steady: bool = True) -> list[int]:
+    """Candidate sequences scored per env at each CEM iteration of a control step.
 
-    CEM: population × iterations. iCEM: Σ_i population_i (+ the shifted elites re-scored at iteration 0
-    when ``steady``, i.e. from the second control step of an episode on).
+    CEM: ``population`` at every iteration. iCEM: its decaying populations, the first plus the shifted elites
+    re-scored when ``steady`` (from the second control step of an episode on).
     """
     if getattr(config, "kind", "cem") == "icem":
         from domino.planning.icem import icem_populations, kept_count
 
-        return sum(icem_populations(config)) + (kept_count(config) if steady else 0)
-    return int(config.population) * int(config.iterations)
+        pops = icem_populations(config)
+        return [pops[0] + (kept_count(config) if steady else 0), *pops[1:]]
+    return [int(config.population)] * int(config.iterations)
+
+
+def evaluations_per_step(config: Any, steady: bool = True) -> int:
+    """Candidate sequences scored per env per control step (× horizon = model steps, × particles for TS-∞):
+    the sum of ``sequences_per_iteration``."""
+    return sum(sequences_per_iteration(config, steady))
