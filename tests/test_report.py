@@ -450,6 +450,7 @@ def test_paired_differences_are_same_seed_differences_by_hand(root: Path) -> Non
 
 def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
     from domino.experiments.report import run_cost
+    from domino.training.loop import read_metrics
 
     run = write_run(tmp_path, "domino", 0, [{S1: -1.0}] * 2, [-1.0] * 2)
     cfg = yaml.safe_load((run / "config.yaml").read_text())  # demo: 4 episodes of 200 steps, 4 envs per batch
@@ -459,7 +460,7 @@ def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
         rec.update(collect_s=collect, plan_ms_per_step=plan, train_s=train, eval_s=ev, env_steps=800 * (rec["iteration"] + 1),
                    wall_s=30.0)
     (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
-    cost = run_cost(run)
+    cost = run_cost(read_metrics(run), cfg)
     steps = 1600.0  # 2 iterations x 4 episodes x 200 steps
     planning = 40.0e-3 * 200  # the second iteration: 200 control steps of one batch at 40 ms
     assert cost["planning"] == pytest.approx(1000 * planning / steps)
@@ -471,5 +472,6 @@ def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
     for rec, plan_s in zip(recs, (0.5, 7.0)):
         rec["plan_s"] = plan_s
     (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
-    assert run_cost(run)["planning"] == pytest.approx(1000 * 7.5 / steps)
-    assert run_cost(run)["env_and_rest"] == pytest.approx(1000 * (12.0 - 7.5) / steps)
+    cost = run_cost(read_metrics(run), cfg)
+    assert cost["planning"] == pytest.approx(1000 * 7.5 / steps)
+    assert cost["env_and_rest"] == pytest.approx(1000 * (12.0 - 7.5) / steps)

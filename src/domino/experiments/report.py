@@ -287,6 +287,7 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
         "iteration": int(recs[0].get("iteration", n_it - 1)),
         "test_return": _mean_std(_num(rec["test_return"]) for rec in recs),
         "test_returns": [_num(rec["test_return"]) for rec in recs],
+        "costs": [c for c in (run_cost(r.records, r.config) for r in runs) if c is not None],
         "train_return": _mean_std(_num(rec.get("train_return")) for rec in recs),
         "test_by_setting": {s: _mean_std(v) for s, v in sorted(by_setting.items())},
         "pred_error_test": float(np.nanmean([_num(rec.get("pred_error_test")) for rec in recs]))
@@ -721,15 +722,12 @@ def _paired_table(group: Mapping[str, Any]) -> list[str]:
             "| pair | seeds | test return | test normalised mean | seeds with a > b |", "|---|---:|---:|---:|---:|", *lines]
 
 
-def run_cost(run_dir: Path) -> dict[str, float] | None:
+def run_cost(records: list[dict], cfg: Mapping[str, Any]) -> dict[str, float] | None:
     """Milliseconds per collected env step of a model-based run, split into planning while collecting (``plan_s``;
     runs older than that key: ``plan_ms_per_step`` × the episode length per batch of ``collect.num_envs`` envs,
     an overestimate where episodes terminate early), the rest of collecting (env stepping, the encoder,
-    bookkeeping), model update, evaluation, and the wall clock; None without data."""
-    import yaml
-
-    records = read_metrics(run_dir)
-    cfg = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
+    bookkeeping), model update, evaluation, and the wall clock, from a run's metrics records and config dict;
+    None without data or for a PPO run."""
     if not records or cfg.get("kind") == "ppo" or "collect" not in cfg or not records[-1].get("env_steps"):
         return None
     steps = float(records[-1]["env_steps"])
@@ -750,11 +748,11 @@ def run_cost(run_dir: Path) -> dict[str, float] | None:
 
 
 def _cost_table(group: Mapping[str, Any]) -> list[str]:
-    """Per model-based row: mean over seeds of ``run_cost``."""
+    """Per model-based row: mean over seeds of ``run_cost`` (the entry's ``costs``)."""
     keys = ("planning", "env_and_rest", "model_update", "evaluation", "wall")
     lines = []
     for e in group["methods"].values():
-        costs = [c for c in (run_cost(Path(p)) for p in e["runs"]) if c is not None]
+        costs = e["costs"]
         if not costs:
             continue
         mean = {k: float(np.mean([c[k] for c in costs])) for k in (*keys, "wall_min")}
