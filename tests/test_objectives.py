@@ -12,7 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from domino.objectives import (
+    context_cka,
     decomposed_nce_loss,
+    decomposed_nce_parts,
     gaussian_nll,
     info_nce,
     info_nce_bound,
@@ -21,6 +23,7 @@ from domino.objectives import (
     segment_head_assignment,
     segment_mean,
 )
+from domino.objectives.dependence import gaussian_gram, hsic
 
 
 def _brute_info_nce(q, k, neg, temperature, normalize):
@@ -417,3 +420,81 @@ def test_cross_term_is_blind_to_a_rotated_copy_of_the_same_context():
     assert (terms["mi_cross"][off] < 0).all(), terms["mi_cross"]
     pos_logit = (F.normalize(query[0], dim=-1) * F.normalize(positive[1], dim=-1)).sum(-1)
     assert pos_logit.abs().max().item() < 0.01  # c_1 · (Q c_1') ≈ 0: the copy is invisible to the critic
+
+
+def _brute_cka(x: np.ndarray, y: np.ndarray) -> float:
+    """Loop-form CKA in float64: explicit Gaussian kernels (median heuristic), H = I − 11ᵀ/B, tr(KHLH) ratios."""
+    def gram(v):
+        v = v / np.linalg.norm(v, axis=1, keepdims=True)
+        b = len(v)
+        d2 = np.array([[np.sum((v[a] - v[c]) ** 2) for c in range(b)] for a in range(b)])
+        med = np.median(d2[~np.eye(b, dtype=bool)])
+        return np.exp(-d2 / med)
+    k, l = gram(x), gram(y)
+    h = np.eye(len(x)) - 1.0 / len(x)
+    hs = lambda a, c: np.trace(a @ h @ c @ h) / (len(x) - 1) ** 2  # noqa: E731
+    return hs(k, l) / math.sqrt(hs(k, k) * hs(l, l))
+
+
+def test_context_cka_equals_the_loop_form_and_hsic_its_trace_formula():
+    g = torch.Generator().manual_seed(3)
+    B, D = 24, 4
+    c = torch.randn(3, B, D, generator=g, dtype=torch.float64)
+    c[2] = c[0] + 0.3 * c[2]  # c_3 depends on c_1
+    got = context_cka(c)
+    for i in range(3):
+        for j in range(3):
+            assert float(got[i, j]) == pytest.approx(_brute_cka(c[i].numpy(), c[j].numpy()), abs=1e-10)
+    k, l = gaussian_gram(c[0]), gaussian_gram(c[1])
+    h = torch.eye(B, dtype=torch.float64) - 1.0 / B
+    assert float(hsic(k, l)) == pytest.approx(float(torch.trace(k @ h @ l @ h)) / (B - 1) ** 2, rel=1e-10)
+    assert torch.allclose(torch.diagonal(got), torch.ones(3, dtype=torch.float64))
+    assert float(got[0, 2]) > float(got[0, 1])  # the dependent pair scores higher
+    with pytest.raises(ValueError, match=r"\[N, B, D\]"):
+        context_cka(c[0])
+    with pytest.raises(ValueError, match="B >= 2"):
+        gaussian_gram(c[:, :1])
+
+
+def test_cka_sees_the_rotated_copy_the_cross_critic_is_blind_to():
+    """Same rotated copy as the test above: CKA(c_1, Q c_1) = 1 (Q preserves every distance), while two
+    independent contexts over the same 256 windows score < 0.05."""
+    g = torch.Generator().manual_seed(0)
+    B, D = 256, 10
+    rot = torch.zeros(D, D)
+    for a in range(0, D, 2):
+        rot[a, a + 1], rot[a + 1, a] = -1.0, 1.0
+    c1 = torch.randn(16, D, generator=g)[torch.randint(16, (B,), generator=g)] + 0.01 * torch.randn(B, D, generator=g)
+    other = torch.randn(16, D, generator=g)[torch.randint(16, (B,), generator=g)]
+    cka = context_cka(torch.stack([c1, c1 @ rot.T, other]))
+    assert float(cka[0, 1]) == pytest.approx(1.0, abs=1e-5)
+    assert float(cka[0, 2]) < 0.05 and float(cka[1, 2]) < 0.05
+
+
+@pytest.mark.parametrize("cross_mi", ["paper", "clamp", "hsic"])
+def test_decomposed_nce_parts_match_the_reference_loss_and_the_cka_penalty(cross_mi):
+    g = torch.Generator().manual_seed(1)
+    B, N, K, D = 12, 3, 6, 4
+    q = torch.randn(B, N, D, generator=g, dtype=torch.float64, requires_grad=True)
+    p = torch.randn(B, N, D, generator=g, dtype=torch.float64)
+    n = torch.randn(B, K - 1, N, D, generator=g, dtype=torch.float64)
+    parts = decomposed_nce_parts(q, p, n, 0.5, 0.2, cross_mi)
+    value = lambda key: parts[key].detach().item()  # noqa: E731
+    ref, terms = decomposed_nce_loss(q.transpose(0, 1), p.transpose(0, 1), n.permute(2, 0, 1, 3), 0.5, 0.2,
+                                     cross_floor=0.0 if cross_mi == "clamp" else None)
+    assert value("traj") == pytest.approx(float(terms["mi_traj_sum"]), rel=1e-10)
+    assert value("mi_cross") == pytest.approx(float(terms["mi_cross_sum"]), rel=1e-10)
+    if cross_mi == "hsic":
+        cka = context_cka(q.detach().transpose(0, 1))
+        expected = math.log(K) * float(cka.sum() - torch.diagonal(cka).sum())
+        assert value("penalty") == pytest.approx(expected, rel=1e-10)
+        assert value("dependence") == pytest.approx(expected / math.log(K), rel=1e-10)
+        (grad,) = torch.autograd.grad(parts["penalty"], q)
+        assert grad.abs().sum() > 0  # the penalty shapes the anchors' contexts
+    else:
+        assert value("penalty") - value("traj") == pytest.approx(ref.item(), rel=1e-10)
+        assert "dependence" not in parts
+    with pytest.raises(ValueError, match="cross_mi must be"):
+        decomposed_nce_parts(q, p, n, cross_mi="hisc")
+    one = decomposed_nce_parts(q[:, :1], p[:, :1], n[:, :, :1], cross_mi=cross_mi)  # N = 1: MINO, no cross term
+    assert float(one["penalty"]) == 0.0

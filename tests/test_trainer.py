@@ -172,21 +172,6 @@ def test_contexts_of_store() -> None:
     assert torch.equal(torch.unique(env), torch.arange(3))
 
 
-def test_clamped_decomposed_matches_objective_terms() -> None:
-    from domino.objectives import decomposed_nce_loss
-
-    tr = _trainer("domino", num_contexts=3)
-    g = torch.Generator().manual_seed(0)
-    q, p, n = torch.randn(6, 3, 5, generator=g), torch.randn(6, 3, 5, generator=g), torch.randn(6, 4, 3, 5, generator=g)
-    loss, traj, cross = tr._clamped_decomposed(q, p, n)
-    ref_loss, terms = decomposed_nce_loss(q.transpose(0, 1), p.transpose(0, 1), n.permute(2, 0, 1, 3), 0.004, 0.1)
-    assert float(traj) == pytest.approx(float(terms["mi_traj_sum"]), abs=1e-4)
-    assert float(cross) == pytest.approx(float(terms["mi_cross_sum"]), abs=1e-4)
-    clamped = float(terms["mi_cross"].clamp_min(0).sum())
-    assert float(loss) == pytest.approx(-(float(terms["mi_traj_sum"]) - clamped), abs=1e-4)
-    assert float(ref_loss) == pytest.approx(-(float(terms["mi_traj_sum"]) - float(terms["mi_cross_sum"])), abs=1e-4)
-
-
 def _centroid_accuracy(tr: Trainer, train: TrajectoryStore, test: TrajectoryStore) -> float:
     """Nearest-centroid env classifier: centroids of the train contexts, accuracy on the held-out contexts."""
     ctr, etr = tr.contexts(train)

@@ -1,6 +1,6 @@
 """The loss terms of a real training step (the first ``_step`` of ``Trainer.train``) against independent
 recomputations: CaDM's backward NLL (direction, weight 0.5, normaliser), MINO's single InfoNCE and DOMINO's
-decomposed NCE (clamped and ``cross_mi=paper``) through ``domino.objectives``; the momentum keys get no gradient."""
+decomposed NCE (clamped, ``cross_mi=paper`` and ``hsic``) through ``domino.objectives``; the momentum keys get no gradient."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import torch
 
 from domino.data import TrajectoryStore
 from domino.methods import model_config
-from domino.objectives import decomposed_nce_loss
+from domino.objectives import context_cka, decomposed_nce_loss
 from domino.training.trainer import Trainer
 
 from toy_data import ACT, OBS, SPEC
@@ -108,12 +108,18 @@ def _nce_expected(cross_mi: str | None):
             floor = 0.0 if cross_mi == "clamp" else None  # MINO (N = 1): no cross terms
             loss, terms = decomposed_nce_loss(q.transpose(0, 1), pos.transpose(0, 1), neg.permute(2, 0, 1, 3),
                                               cfg.tau_traj, cfg.tau_cross, cross_floor=floor)
-        return {"loss_nce": float(loss), "nce_bound_traj": float(terms["mi_traj_sum"]),
-                "nce_cross": float(terms["mi_cross_sum"]), "N": q.shape[1], "D": q.shape[2], "K": neg.shape[1] + 1}
+            K = neg.shape[1] + 1
+            dependence = None
+            if cross_mi == "hsic":  # −Σ traj + log K · Σ_{i≠j} CKA(c_i, c_j) of the anchors
+                cka = context_cka(q.transpose(0, 1))
+                dependence = float(cka.sum() - torch.diagonal(cka).sum())
+                loss = -terms["mi_traj_sum"] + math.log(K) * dependence
+        return {"loss_nce": float(loss), "nce_bound_traj": float(terms["mi_traj_sum"]), "dependence": dependence,
+                "nce_cross": float(terms["mi_cross_sum"]), "N": q.shape[1], "D": q.shape[2], "K": K}
     return expect
 
 
-@pytest.mark.parametrize("method,cross_mi", [("mino", None), ("domino", "clamp"), ("domino", "paper")])
+@pytest.mark.parametrize("method,cross_mi", [("mino", None), ("domino", "clamp"), ("domino", "paper"), ("domino", "hsic")])
 def test_nce_terms_of_a_real_step_equal_domino_objectives(monkeypatch, method, cross_mi):
     store = toy_store()
     extra = {} if cross_mi is None else {"cross_mi": cross_mi}
@@ -129,6 +135,11 @@ def test_nce_terms_of_a_real_step_equal_domino_objectives(monkeypatch, method, c
         assert terms["nce_cross"] == pytest.approx(exp["nce_cross"], abs=1e-4)
         if cross_mi == "paper":  # unclamped: loss = −(Σ traj − Σ cross)
             assert terms["loss_nce"] == pytest.approx(-(terms["nce_bound_traj"] - terms["nce_cross"]), abs=1e-4)
+        if cross_mi == "hsic":  # the NCE cross estimate is still reported; the dependence is what is minimised
+            assert 0 < terms["cross_dependence"] == pytest.approx(exp["dependence"], abs=1e-5)
+            assert terms["cross_dependence"] <= 2.0 + 1e-6  # 2 ordered pairs, each CKA in [0, 1]
+        else:
+            assert "cross_dependence" not in terms
     else:
         assert "nce_cross" not in terms
     others = terms["loss_total"] - terms["loss_nce"]  # nce_weight 1

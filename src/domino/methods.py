@@ -11,7 +11,7 @@ ORACLE = "oracle-context"  # privileged: the context is the env's true (normalis
 RIA = "ria"  # relational intervention (Guo et al., ICLR 2022): no environment labels, episode ids only
 
 NCE_KINDS = ("none", "infonce", "decomposed")
-CROSS_MODES = ("clamp", "paper")
+CROSS_MODES = ("clamp", "paper", "hsic")
 # named departures from the appendix (issue 8); the first value of each is the appendix's / today's behaviour
 POSITIVE_MODES = ("any", "other_window", "other_episode")
 ANCHOR_PADDINGS = ("pad", "full")
@@ -25,7 +25,7 @@ METHOD_TABLE = """\
 | `cadm` | MLP, trained by prediction loss only | 1 × `context_dim` | 1 | NLL forward + 0.5 · NLL backward (predict s_t from s_{t+1}, a_t, c) |
 | `tmcl` | MLP, trained by prediction loss only | 1 × `context_dim` | H = 3 | multiple-choice NLL (10-step segments → argmin head; warm-up: all heads) |
 | `mino` | MLP + momentum key copy | 1 entangled × (N · `context_dim`) | H = 3 | T-MCL loss + InfoNCE(c; T) (τ = 0.004) |
-| `domino` | MLP + momentum key copy, N linear heads | N × `context_dim` (disentangled) | H = 3 | T-MCL loss + decomposed NCE: Σ_i I(c_i; T) (τ = 0.004) − Σ_{i≠j} max(I(c_i; c_j), 0) (τ = 0.1; `cross_mi=paper`: unclamped) |
+| `domino` | MLP + momentum key copy, N linear heads | N × `context_dim` (disentangled) | H = 3 | T-MCL loss + decomposed NCE: Σ_i I(c_i; T) (τ = 0.004) − Σ_{i≠j} max(I(c_i; c_j), 0) (τ = 0.1; `cross_mi=paper`: unclamped; `cross_mi=hsic`: log K · Σ_{i≠j} CKA(c_i, c_j) instead) |
 | `oracle-context` | none — **privileged**: the episode's true confounders, normalised by the training data's mean/std | 1 × k (k = the env's number of confounders) | H = 3 | T-MCL loss (the ceiling of any learned context; `vanilla` is the floor) |
 | `ria` | MLP, trained by prediction + relational loss, **no environment labels** (episode ids only); a relational head scores context pairs (`ria_head`: `mlp` on (z_a, z_b, abs(z_a − z_b)), or the release's `linear` 2C → 1) | 1 × `context_dim` | 1 | CaDM loss + mean d_ab over same-episode pairs (Adam 1: models + encoder); relational BCE with target 1 for same-episode pairs, w_ab = sg(exp(−(d_ab / std d) / 0.6)) for the others (Adam 2: encoder + head); d_ab = mean abs change of the normalised predicted mean (forward + 0.5 · backward) when every sample's context is swapped from z_a to z_b, over the P × P pairs of a `ria_pairs` = 64 batch (`ria_group` = 4 windows per episode) |
 
@@ -74,6 +74,8 @@ class ModelConfig:
     # "paper": minimise Σ_{i≠j} I_NCE(c_i; c_j) as written (Algorithm 1); it is unbounded below (the bound
     # goes negative by anti-aligning c_i with the same-env c_j, which re-entangles them and swamps the
     # I(c_i; T) terms). "clamp": minimise Σ max(I_NCE(c_i; c_j), 0), i.e. push each estimate down to "no MI".
+    # "hsic": minimise log K · Σ_{i≠j} CKA(c_i, c_j), a Gaussian-kernel dependence of the anchors' contexts
+    # over the batch (objectives.dependence), which sees dependence the dot-product critic is blind to.
     cross_mi: str = "clamp"
     segment_length: int = 10  # T-MCL segments
     # "epoch_shared": once per epoch every 10-step segment of the store gets the head with the lowest NLL

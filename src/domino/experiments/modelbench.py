@@ -49,9 +49,9 @@ from domino.data.processing import model_target, next_obs_from_target
 from domino.data.store import Episode, TrajectoryStore, confounder_vector
 from domino.data.windows import ContrastiveSampler, WindowSampler
 from domino.objectives import (
+    decomposed_nce_parts,
     gaussian_nll,
     info_nce,
-    info_nce_bound,
     multiple_choice_loss,
     segment_head_assignment,
     segment_mean,
@@ -578,7 +578,8 @@ def encoder_grad_norms(trainer, store: TrajectoryStore, num_batches: int = 4, se
     assignment the next training call would use, per ``model.head_assignment``; uniform member weights
     instead of bootstrap counts; positives per ``model.positive``, anchors per ``model.anchor_padding``),
     ``backward`` = w_b·E·L_back (cadm), ``nce`` = w_nce·L_NCE, and for domino its parts ``nce_traj``
-    (−w·Σ_i I(c_i; T)) and ``nce_cross`` (+w·Σ_{i≠j} max(I(c_i; c_j), 0), unclamped for cross_mi=paper);
+    (−w·Σ_i I(c_i; T)) and ``nce_cross`` (+w·the cross penalty of ``model.cross_mi``: Σ_{i≠j} max(I(c_i; c_j), 0),
+    unclamped for paper, log K·Σ CKA for hsic; see ``decomposed_nce_parts``);
     for ria ``ria_dist`` = w_d·E·(mean same-episode intervention distance, in the dynamics loss) and
     ``ria_relation`` = w_r·(relational BCE, its own optimiser), on a pair batch drawn as the trainer draws it
     (``Trainer._ria_pairs``) from this function's RNG. ``ratio_nce_pred`` = |∇nce| / |∇pred|. No optimiser step.
@@ -648,24 +649,12 @@ def encoder_grad_norms(trainer, store: TrajectoryStore, num_batches: int = 4, se
             K = neg.shape[1] + 1
             w = cfg.nce_weight
             if cfg.nce == "decomposed":
-                B, N, D = query.shape
-                q, p, n = query.transpose(0, 1), pos.transpose(0, 1), neg.permute(2, 0, 1, 3)
-                ce = info_nce(q.reshape(N * B, D), p.reshape(N * B, D), n.reshape(N * B, K - 1, D), cfg.tau_traj,
-                              reduction="none")
-                traj = info_nce_bound(ce.view(N, B).mean(1), K).sum()
-                terms["nce_traj"] = -w * traj
-                if N > 1:
-                    i, jj = torch.triu_indices(N, N, 1, device=q.device)
-                    i, jj = torch.cat([i, jj]), torch.cat([jj, i])
-                    P = i.numel()
-                    ce_x = info_nce(q[i].reshape(P * B, D), p[jj].reshape(P * B, D), n[jj].reshape(P * B, K - 1, D),
-                                    cfg.tau_cross, reduction="none")
-                    cross = info_nce_bound(ce_x.view(P, B).mean(1), K)
-                    cross = cross.clamp_min(0) if cfg.cross_mi == "clamp" else cross
-                    terms["nce_cross"] = w * cross.sum()
+                parts = decomposed_nce_parts(query, pos, neg, cfg.tau_traj, cfg.tau_cross, cfg.cross_mi)
+                terms["nce_traj"] = -w * parts["traj"]
+                terms["nce"] = terms["nce_traj"]
+                if query.shape[1] > 1:
+                    terms["nce_cross"] = w * parts["penalty"]
                     terms["nce"] = terms["nce_traj"] + terms["nce_cross"]
-                else:
-                    terms["nce"] = terms["nce_traj"]
             else:
                 terms["nce"] = w * (info_nce(query[:, 0], pos[:, 0], neg[:, :, 0], cfg.tau_traj) - math.log(K))
         if getattr(cfg, "uses_relation", False) and wm.relation is not None:

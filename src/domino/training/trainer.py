@@ -17,7 +17,7 @@ from domino.envs.registry import ModelSpec
 from domino.methods import ModelConfig
 from domino.models.world_model import WorldModel
 from domino.objectives import (
-    decomposed_nce_loss,
+    decomposed_nce_parts,
     gaussian_nll,
     info_nce,
     info_nce_bound,
@@ -397,6 +397,7 @@ class Trainer:
                 query = query[torch.from_numpy(keep).to(query.device)]
             if query.shape[0] == 0:
                 empty = ("nce_bound_traj", "nce_cross", "loss_nce") if cfg.nce == "decomposed" else ("nce_bound_traj", "loss_nce")
+                empty += ("cross_dependence",) if cfg.nce == "decomposed" and cfg.cross_mi == "hsic" else ()
                 terms.update({k: total.new_zeros(()) for k in empty})
                 contrastive = None  # nothing to contrast in this batch
         if contrastive is not None and query is not None:
@@ -405,15 +406,12 @@ class Trainer:
                 pos = wm.encode_heads(cb.positive, key=True)  # [B, Nh, Dh]
                 neg = wm.encode_heads(cb.negatives, key=True)  # [B, K-1, Nh, Dh]
             K = neg.shape[1] + 1
-            if cfg.nce == "decomposed" and cfg.cross_mi == "paper":
-                loss_nce, nce_terms = decomposed_nce_loss(
-                    query.transpose(0, 1), pos.transpose(0, 1), neg.permute(2, 0, 1, 3), cfg.tau_traj, cfg.tau_cross
-                )
-                terms["nce_bound_traj"] = nce_terms["mi_traj_sum"].detach()
-                terms["nce_cross"] = nce_terms["mi_cross_sum"].detach()
-            elif cfg.nce == "decomposed":
-                loss_nce, traj, cross = self._clamped_decomposed(query, pos, neg)
-                terms["nce_bound_traj"], terms["nce_cross"] = traj, cross
+            if cfg.nce == "decomposed":
+                parts = decomposed_nce_parts(query, pos, neg, cfg.tau_traj, cfg.tau_cross, cfg.cross_mi)
+                loss_nce = parts["penalty"] - parts["traj"]
+                terms["nce_bound_traj"], terms["nce_cross"] = parts["traj"].detach(), parts["mi_cross"]
+                if "dependence" in parts:
+                    terms["cross_dependence"] = parts["dependence"]
             else:  # infonce on the one entangled context
                 ce = info_nce(query[:, 0], pos[:, 0], neg[:, :, 0], cfg.tau_traj)
                 loss_nce = ce - math.log(K)  # = -I_NCE, like the decomposed loss with N = 1
@@ -454,31 +452,6 @@ class Trainer:
         wm.momentum_update()
         self.steps_done += 1
         return terms
-
-    def _clamped_decomposed(
-        self, query: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """−(Σ_i I_NCE(c_i; T) − Σ_{i≠j} max(I_NCE(c_i; c_j), 0)) from query/pos [B, N, D], neg [B, K-1, N, D].
-
-        Same pairs and temperatures as ``decomposed_nce_loss``; returns (loss, Σ traj bounds, Σ raw cross bounds).
-        """
-        cfg = self.config
-        B, N, D = query.shape
-        K = neg.shape[1] + 1
-        q, p, n = query.transpose(0, 1), pos.transpose(0, 1), neg.permute(2, 0, 1, 3)  # [N, B, D], [N, B, K-1, D]
-        ce_traj = info_nce(q.reshape(N * B, D), p.reshape(N * B, D), n.reshape(N * B, K - 1, D), cfg.tau_traj, reduction="none")
-        traj = info_nce_bound(ce_traj.view(N, B).mean(1), K)  # [N]
-        if N == 1:
-            return -traj.sum(), traj.sum().detach(), traj.new_zeros(())
-        i, j = torch.triu_indices(N, N, 1, device=q.device)
-        i, j = torch.cat([i, j]), torch.cat([j, i])  # every ordered pair i != j
-        P = i.numel()
-        ce_cross = info_nce(
-            q[i].reshape(P * B, D), p[j].reshape(P * B, D), n[j].reshape(P * B, K - 1, D), cfg.tau_cross, reduction="none"
-        )
-        cross = info_nce_bound(ce_cross.view(P, B).mean(1), K)  # [P]
-        loss = -(traj.sum() - cross.clamp_min(0).sum())
-        return loss, traj.sum().detach(), cross.sum().detach()
 
     # ---- evaluation ----------------------------------------------------------------------------
     @torch.no_grad()
