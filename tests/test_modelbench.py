@@ -208,3 +208,26 @@ def test_episodes_per_setting_pins_each_drawn_setting_for_k_episodes():
     assert plain.key() == mb.hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:10]
     with pytest.raises(ValueError, match="episodes-per-setting"):
         dataclasses.replace(spec, episodes_per_setting=0).validate()
+
+
+def test_finished_jobs_are_reused_by_a_rerun_with_more_seeds_and_retrained_on_any_change(tmp_path):
+    """Each (method, seed) result lands in OUT/jobs/ as it finishes: a rerun into the same folder with one more
+    seed trains only that seed (its reused result byte-equal to a retrain: same seeds, same numbers), a changed
+    budget or --fresh retrains."""
+    kw = dict(env="pendulum-m-l", methods=["vanilla"], preset="smoke", episodes=4, episode_length=40, test_episodes=2,
+              heldout_episodes=2, jobs=1, out=tmp_path / "out", cache_dir=tmp_path / "cache")
+    logs: list[str] = []
+    first = mb.run_modelbench(seeds=[0], overrides={"model.epochs": 2}, log=logs.append, **kw)
+    assert len(list((tmp_path / "out" / "jobs").glob("vanilla-s0-*.json"))) == 1 and first["reused"] == 0
+    logs.clear()
+    second = mb.run_modelbench(seeds=[0, 1], overrides={"model.epochs": 2}, log=logs.append, **kw)
+    assert second["reused"] == 1 and any("reusing 1 finished" in m for m in logs), logs
+    assert sum("(reused)" in m for m in logs) == 1 and any("vanilla seed 1:" in m for m in logs)
+    assert json.dumps(second["runs"][0]) == json.dumps(first["runs"][0])
+    assert "(1 (method, seed) results reused" in (tmp_path / "out" / "modelbench.md").read_text()
+    fresh = mb.run_modelbench(seeds=[0, 1], overrides={"model.epochs": 2}, log=logs.append, reuse=False, **kw)
+    assert fresh["reused"] == 0
+    for a, b in zip(fresh["runs"], second["runs"]):  # retrained from the same seeds: the same numbers
+        assert a["test_mean"] == b["test_mean"] and a["seed"] == b["seed"]
+    changed = mb.run_modelbench(seeds=[0], overrides={"model.epochs": 3}, log=logs.append, **kw)
+    assert changed["reused"] == 0 and len(list((tmp_path / "out" / "jobs").glob("vanilla-s0-*.json"))) == 2

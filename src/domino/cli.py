@@ -387,6 +387,7 @@ def modelbench(
     cache: Path = typer.Option(Path("runs/modelbench/_data"), "--cache", help="Cache of the generated datasets."),
     jobs: Optional[int] = typer.Option(None, "--jobs", help="Processes in parallel, one torch thread each (default min(2, CPUs))."),
     calls: int = typer.Option(2, "--calls", help="Split model.epochs into K train() calls (the first is the multiple-choice warm-up)."),
+    fresh: bool = typer.Option(False, "--fresh", help="Retrain every (method, seed); by default the results already in OUT/jobs/ with the same data, config and budget are reused (a killed run resumes, more seeds train only the new ones)."),
 ) -> None:
     """Offline world-model benchmark: every method trained on the same fixed data with the same budget;
     one-step / k-step / NLL per test setting, context probes and encoder gradient norms."""
@@ -399,7 +400,7 @@ def modelbench(
         payload = run_modelbench(
             env, parse_methods(methods), parse_seeds(seeds), preset, C.parse_overrides(set_), data, out,
             episodes, episode_length, test_episodes, heldout_episodes, settings, data_seed, cache, jobs, calls,
-            episodes_per_setting=episodes_per_setting, log=lambda m: typer.echo(m, err=True),
+            episodes_per_setting=episodes_per_setting, log=lambda m: typer.echo(m, err=True), reuse=not fresh,
         )
     except _user_errors() as exc:
         _fail(exc)

@@ -788,6 +788,14 @@ def default_methods() -> list[str]:
     return [m for m in DEFAULT_METHODS if m in METHODS]
 
 
+def job_file(out: Path, job: dict[str, Any], data_id: str) -> Path:
+    """``out/jobs/<method>-s<seed>-<hash>.json``: one (method, seed) result, named by everything that determines
+    it (the data's key, or the buffer's path and size; the full config; the train calls, k-step horizons, stride)."""
+    keyed = {"data": data_id, "version": DATA_VERSION, **{k: job[k] for k in ("cfg", "calls", "ks", "stride")}}
+    digest = hashlib.sha256(json.dumps(keyed, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return Path(out) / "jobs" / f"{job['cfg']['method']}-s{job['cfg']['seed']}-{digest}.json"
+
+
 def run_modelbench(
     env: str | None = None,
     methods: Sequence[str] | None = None,
@@ -809,8 +817,14 @@ def run_modelbench(
     ks: Sequence[int] = KS,
     stride: int = 10,
     log: Callable[[str], None] = lambda m: print(m, file=sys.stderr, flush=True),
+    reuse: bool = True,
 ) -> dict[str, Any]:
-    """Build the datasets, train/score every (method, seed), write modelbench.{json,md,png}; returns the JSON."""
+    """Build the datasets, train/score every (method, seed), write modelbench.{json,md,png}; returns the JSON.
+
+    Each finished (method, seed) is written to ``out/jobs/`` at once (see ``job_file``), so a killed benchmark
+    resumes and a rerun with more seeds or methods into the same ``out`` trains only what is new; ``reuse=False``
+    retrains everything.
+    """
     from domino.envs import env_info
 
     t_start = time.perf_counter()
@@ -852,15 +866,26 @@ def run_modelbench(
                  heldout_dir=str(root / "heldout"), calls=calls, ks=tuple(ks), stride=stride, threads=1)
             for cfg in ordered]
     results: list[dict] = []
+    data_id = spec.key() if data is None else f"{Path(train_dir).resolve()}:{n_train}"
+    files = {(a["cfg"]["method"], a["cfg"]["seed"]): job_file(out, a, data_id) for a in args}
+    reused = [a for a in args if files[(a["cfg"]["method"], a["cfg"]["seed"])].exists()] if reuse else []
+    if reused:
+        log(f"modelbench: reusing {len(reused)} finished (method, seed) result(s) from {out / 'jobs'} "
+            "(same data, config and budget; --fresh retrains them)")
+    args = [a for a in args if a not in reused]
 
-    def done(res: dict) -> None:
+    def done(res: dict, cached: bool = False) -> None:
+        if not cached:
+            atomic_write_text(files[(res["method"], res["seed"])], json.dumps(res))
         results.append(res)
         tm = res["test_mean"]
-        log(f"modelbench: [{len(results)}/{len(args)}] {res['method']} seed {res['seed']}: "
+        log(f"modelbench: [{len(results)}/{len(files)}] {res['method']} seed {res['seed']}{' (reused)' if cached else ''}: "
             f"train {res['train']['seconds']:.0f} s, eval {res['eval_seconds']:.0f} s; one-step test {tm['one_step']:.4g} "
             f"({tm['x_zero_change']:.3g} x zero-change), {max(ks)}-step {tm['kstep'][str(max(ks))]:.4g}")
 
-    if jobs == 1:
+    for a in reused:
+        done(json.loads(files[(a["cfg"]["method"], a["cfg"]["seed"])].read_text()), cached=True)
+    if jobs == 1 or len(args) <= 1:
         for a in args:
             done(_job(a))
     else:
@@ -879,7 +904,7 @@ def run_modelbench(
                  "behaviour_policy": "even episodes uniform random in [-1, 1]; odd episodes AR(1) "
                                      f"a_t = {spec.rho} a_(t-1) + sqrt(1-{spec.rho}^2) {spec.sigma} eps, clipped"},
         "model": {m: configs[(m, seeds[0])].model for m in methods},
-        "wall_s": time.perf_counter() - t_start, "jobs": jobs,
+        "wall_s": time.perf_counter() - t_start, "jobs": jobs, "reused": len(reused),
         "summary": summary, "runs": results,
     }
     write_outputs(payload, out)
@@ -972,7 +997,8 @@ def markdown(payload: dict[str, Any]) -> str:
         f"{d['train_episodes']} episodes ({d['train_source']}{repeat}); test: {len(zc['by_setting'])} test settings "
         f"({d['settings']}) x {d['test_episodes']} episodes; train settings: {d['heldout_episodes']} held-out "
         f"train-split episodes; {d['episode_length']} steps each. Behaviour policy: {d['behaviour_policy']}. "
-        f"Wall time {payload['wall_s']:.0f} s with {payload['jobs']} process(es).",
+        f"Wall time {payload['wall_s']:.0f} s with {payload['jobs']} process(es)"
+        + (f" ({payload['reused']} (method, seed) results reused from earlier runs into this folder)." if payload.get("reused") else "."),
         "",
         f"Zero-change predictor (s' = s), one-step MSE: test {_fmt(zc['test'], 4)}, train settings "
         f"{_fmt(zc['train'], 4) if zc['train'] is not None else '–'}; k-step test "

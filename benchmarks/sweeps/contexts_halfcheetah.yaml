@@ -1,0 +1,13 @@
+# The contexts issue's HalfCheetah-m-d loop table, as far as this 2-core machine allows: vanilla, T-MCL and
+# DOMINO (not MINO / CaDM) + the oracle and random rows, 3 seeds, preset `learn` (the Pendulum / CartPole
+# tables' preset, benchmarks/sweeps/contexts_loop.yaml), one trial at a time.
+#   domino sweep --config benchmarks/sweeps/contexts_halfcheetah.yaml   # runs/contexts/halfcheetah-m-d/...
+#   domino report runs/contexts --out docs/learning_contexts
+description: Contexts loop table, preset learn, 3 seeds, HalfCheetah-m-d (three learned methods)
+envs: [halfcheetah-m-d]
+methods: [oracle, random, vanilla, domino, tmcl]
+seeds: 0-2
+preset: learn
+set: {}
+out: runs/contexts
+max_failures: 2
