@@ -119,7 +119,7 @@ def baseline(
 
 @app.command()
 def evaluate(
-    run_dir: Path = typer.Argument(..., help="A run directory made by `domino train`."),
+    run_dir: Path = typer.Argument(..., help="A run directory made by `domino train` (the MPC agent) or `domino train-ppo` (the PPO policy)."),
     split: str = typer.Option("test", "--split", help="test (unseen confounders) or train."),
     episodes: int = typer.Option(5, "--episodes", help="Episodes per setting (fresh reset noise each)."),
     seed: int = typer.Option(12345, "--seed", help="Seed of the evaluation episodes' reset noise (and of the planner)."),
