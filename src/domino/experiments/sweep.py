@@ -366,6 +366,11 @@ def resolve_ppo(trial: Trial):
     return full
 
 
+def _differing(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
+    """The keys whose values differ between a run directory's saved config and the trial's (sorted)."""
+    return [k for k in sorted(set(saved) | set(wanted)) if saved.get(k) != wanted.get(k)]
+
+
 def _check_ppo_run_dir(trial: Trial, cfg=None) -> None:
     """A PPO trial's existing run directory must hold the same PPO config (``total_steps`` may differ: extend);
     without ``cfg`` (the encoder not loaded yet) the encoder's config and iteration are not compared."""
@@ -378,8 +383,8 @@ def _check_ppo_run_dir(trial: Trial, cfg=None) -> None:
                                                          "encoder_config": None}
     saved = {**ppo_to_dict(load_ppo_config(trial.run_dir)), **skip}  # RunDirError for a model-based directory
     wanted = {**ppo_to_dict(cfg if cfg is not None else trial.cfg), **skip}
-    if saved != wanted:
-        keys = [k for k in sorted(set(saved) | set(wanted)) if saved.get(k) != wanted.get(k)]
+    keys = _differing(saved, wanted)
+    if keys:
         hint = (" (the encoder run changed since this PPO run started)" if set(keys) <= {"encoder_iteration", "encoder_config"}
                 else "")
         raise RunDirError(f"run directory {str(trial.run_dir)!r} was made with another PPO config (differs in: "
@@ -396,8 +401,8 @@ def _check_run_dir(trial: Trial) -> None:
         return
     saved = {**C.to_dict(load_run_config(trial.run_dir)), "iterations": None}
     wanted = {**C.to_dict(trial.cfg), "iterations": None}
-    if saved != wanted:
-        keys = [k for k in sorted(set(saved) | set(wanted)) if saved.get(k) != wanted.get(k)]
+    keys = _differing(saved, wanted)
+    if keys:
         raise RunDirError(f"run directory {str(trial.run_dir)!r} was made with another config "
                           f"(differs in: {', '.join(keys)}); use another --out or the same --preset/--set")
 
