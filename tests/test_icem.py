@@ -373,6 +373,34 @@ def test_budget_bench_small(tmp_path, smoke_run):
     assert PAPER == {"kind": "cem", "population": 200, "horizon": 30, "iterations": 5, "elites": 50}
 
 
+def test_budget_bench_over_the_seeds_of_a_method(tmp_path, smoke_run):
+    """Two run directories of one method: one row per run (labelled by seed) and their mean ± std per planner."""
+    import shutil
+
+    from domino.bench.budget import format_table, run
+    from domino.training.loop import train
+
+    other = tmp_path / "smoke-s1"
+    train(C.build_config(PENDULUM, "vanilla", "smoke", seed=1, overrides={"iterations": 1}), other, progress=False,
+          log=lambda m: None)
+    planners = [{"kind": "cem", "population": 8, "horizon": 5, "iterations": 2, "elites": 2},
+                {"kind": "icem", "population": 8, "horizon": 5, "iterations": 2, "elites": 2}]
+    res = run(envs={PENDULUM: (6, "diagonal")}, planners=planners, run_dir=[smoke_run, other], random_episodes=1,
+              threads=1, out=tmp_path / "out", log=None)
+    e = res["envs"][PENDULUM]
+    assert [r["agent"] for r in e["rows"]] == ["oracle", "oracle"] + ["model:vanilla s0"] * 2 + ["model:vanilla s1"] * 2
+    assert res["run_dir"] == [str(smoke_run), str(other)]
+    by_label = {m["label"]: m for m in e["model_summary"]}
+    assert len(by_label) == 2
+    for lab, m in by_label.items():
+        v = [r["normalised"] for r in e["rows"] if r.get("method") == "vanilla" and r["label"] == lab]
+        assert m["runs"] == 2 and m["seeds"] == [0, 1]
+        assert m["normalised_mean"] == pytest.approx(np.mean(v)) and m["normalised_std"] == pytest.approx(np.std(v, ddof=1))
+    assert "model:vanilla, mean over 2 runs (seeds 0,1)" in format_table(res)
+    assert (tmp_path / "out" / "budget.png").stat().st_size > 1000
+    shutil.rmtree(other)
+
+
 def test_bench_cli_lists_budget():
     from typer.testing import CliRunner
 

@@ -21,6 +21,8 @@ per env step. The uniform random agent plays ``random_episodes`` episodes per se
 With ``run_dir`` the same planners also drive the :class:`~domino.planning.agent.MPCAgent` on that
 run's trained world model (last checkpoint; the run's particles, head selection and propagation), on
 the run's env and the same settings, normalised by the same oracle reference and random floor.
+Several run directories (e.g. the seeds of one method) give one row each, labelled with the run's
+seed, and ``model_summary``: per (method, planner) the mean ± std of the normalised score over them.
 One episode per setting: rows within a few percent of each other are not distinguishable.
 """
 
@@ -144,7 +146,7 @@ def run(
     quick: bool = False,
     envs: dict[str, tuple[int, str]] | None = None,
     planners: Sequence[dict[str, Any]] | None = None,
-    run_dir: str | Path | None = None,
+    run_dir: str | Path | Sequence[str | Path] | None = None,
     model_planners: Sequence[dict[str, Any]] | None = None,
     random_episodes: int = 3,
     threads: int = 2,
@@ -153,8 +155,8 @@ def run(
     log: Callable[[str], None] | None = print,
 ) -> dict:
     """The budget curve (see the module doc); writes budget.json / budget.md / budget.png into ``out``
-    (None: nothing written). ``run_dir`` adds the learned model's rows on that run's env, at ``model_planners``
-    (default: ``planners``; the paper's budget with 20 particles is slow on a CPU)."""
+    (None: nothing written). ``run_dir`` (one run directory or several) adds the learned models' rows on each
+    run's env, at ``model_planners`` (default: ``planners``; the paper's budget with 20 particles is slow on a CPU)."""
     from domino.planning import OracleAgent, RandomAgent
 
     if quick and out is not None and str(out) == OUT:
@@ -165,12 +167,13 @@ def run(
     old_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     t_all = time.perf_counter()
-    model = None
-    if run_dir is not None:
-        model = _load_run(run_dir)
+    run_dirs = [] if run_dir is None else [run_dir] if isinstance(run_dir, (str, Path)) else list(run_dir)
+    models = [_load_run(d) for d in run_dirs]
+    for model in models:
         envs.setdefault(model["cfg"].env, (QUICK_ENVS if quick else ENVS).get(model["cfg"].env, (200, "corners+train")))
     result: dict[str, Any] = {"envs": {}, "threads": threads, "seed": seed, "random_episodes": random_episodes,
-                              "paper": PAPER, "run_dir": None if run_dir is None else str(run_dir)}
+                              "paper": PAPER, "run_dir": [str(d) for d in run_dirs] if len(run_dirs) > 1
+                              else (str(run_dirs[0]) if run_dirs else None)}
     try:
         for env_id, (steps, mode) in envs.items():
             settings = settings_of(env_id, mode)
@@ -196,13 +199,17 @@ def run(
                 entry["rows"].append(_row("oracle", cfg, 1, ret, keys, wall, plan_ms, steps, spec == PAPER))
                 say(f"  oracle {label(cfg):28s} {entry['rows'][-1]['evaluations_per_step']:>7} evals/step "
                     f"return {np.mean(ret):9.1f}  ({wall:.0f} s)")
-            if model is not None and model["cfg"].env == env_id:
+            for model, model_dir in zip(models, run_dirs):
+                if model["cfg"].env != env_id:
+                    continue
+                name = f"model:{model['cfg'].method}" + (f" s{model['cfg'].seed}" if len(models) > 1 else "")
                 for spec in (model_planners if model_planners is not None else planners):
                     cfg = dataclasses.replace(model["cfg"], planner=planner_config(spec, model["cfg"].planner))
                     agent = model["make_agent"](cfg, len(env_list), seed, env_list)
                     ret, wall, plan_ms = _play(env_list, agent, steps, _seeds(len(env_list)))
-                    row = _row(f"model:{model['cfg'].method}", cfg.planner, agent.evaluations_per_candidate_step,
+                    row = _row(name, cfg.planner, agent.evaluations_per_candidate_step,
                                ret, keys, wall, plan_ms, steps, spec == PAPER)
+                    row.update(method=model["cfg"].method, run_dir=str(model_dir), run_seed=model["cfg"].seed)
                     entry["rows"].append(row)
                     say(f"  {row['agent']} {label(cfg.planner):28s} {row['evaluations_per_step']:>7} evals/step "
                         f"return {np.mean(ret):9.1f}  ({wall:.0f} s)")
@@ -213,6 +220,7 @@ def run(
             for row in entry["rows"]:
                 row["normalised"] = (None if ref is None else
                                      (row["mean_return"] - entry["random_mean"]) / (ref - entry["random_mean"]))
+            entry["model_summary"] = model_summary(entry["rows"])
             result["envs"][env_id] = entry
     finally:
         torch.set_num_threads(old_threads)
@@ -236,6 +244,24 @@ def _row(agent: str, cfg: Any, per_candidate: int, ret: list[float], keys: list[
         "wall_s": wall, "ms_per_env_step": 1e3 * wall / (steps * len(ret)), "plan_ms_per_step": plan_ms,
         "is_paper": bool(is_paper),
     }
+
+
+def model_summary(rows: Sequence[dict]) -> list[dict]:
+    """Per (method, planner label) of the learned-model rows: mean ± std (ddof 1) of the normalised score over runs."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        if "method" in r and r["normalised"] is not None:
+            groups.setdefault((r["method"], r["label"]), []).append(r)
+    out = []
+    for (method, lab), rs in groups.items():
+        v = np.array([r["normalised"] for r in rs], dtype=np.float64)
+        out.append({"method": method, "label": lab, "kind": rs[0]["kind"], "horizon": rs[0]["horizon"],
+                    "population": rs[0]["population"], "iterations": rs[0]["iterations"],
+                    "noise_beta": rs[0]["noise_beta"], "is_paper": rs[0]["is_paper"],
+                    "evaluations_per_step": rs[0]["evaluations_per_step"], "runs": len(rs),
+                    "normalised_mean": float(v.mean()), "normalised_std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+                    "seeds": [r["run_seed"] for r in rs]})
+    return sorted(out, key=lambda m: (m["method"], m["evaluations_per_step"]))
 
 
 def _load_run(run_dir: str | Path) -> dict:
@@ -266,6 +292,14 @@ def format_table(result: dict) -> str:
             mark = " (paper)" if r["is_paper"] else ""
             lines.append(f"| {name} | {r['agent']} | {r['label']}{mark} | {r['evaluations_per_step']:,} | "
                          f"{r['mean_return']:.1f} | {norm} | {r['ms_per_env_step']:.1f} |")
+    for env_id, e in result["envs"].items():
+        name = env_id.removeprefix("domino/").removesuffix("-v0")
+        for m in e.get("model_summary", []):
+            if m["runs"] > 1:
+                mark = " (paper)" if m["is_paper"] else ""
+                lines.append(f"| {name} | model:{m['method']}, mean over {m['runs']} runs (seeds "
+                             f"{','.join(map(str, m['seeds']))}) | {m['label']}{mark} | {m['evaluations_per_step']:,} | – | "
+                             f"{m['normalised_mean']:.2f} ± {m['normalised_std']:.2f} | – |")
     notes = [f"{env_id.removeprefix('domino/')}: {e['steps']} steps × {len(e['settings'])} settings, normalised by "
              f"{e['reference_label']} (R {e['reference']:.1f}) and random (R {e['random_mean']:.1f})"
              if e["reference"] is not None else f"{env_id}: no CEM reference row" for env_id, e in result["envs"].items()]
@@ -285,8 +319,18 @@ def plot(result: dict, path: str | Path) -> None:
     fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 3.9), squeeze=False)
     for ax, (env_id, e) in zip(axes[0], result["envs"].items()):
         groups: dict[tuple[str, str, int], list[dict]] = {}
+        summary = [m for m in e.get("model_summary", []) if m["runs"] > 1]
         for r in e["rows"]:
-            groups.setdefault((r["agent"], r["kind"], r["horizon"]), []).append(r)
+            if not (summary and "method" in r):  # several runs: their mean ± std below, not one line per run
+                groups.setdefault((r["agent"], r["kind"], r["horizon"]), []).append(r)
+        for m in summary:
+            ms = sorted([x for x in summary if (x["method"], x["kind"], x["horizon"]) == (m["method"], m["kind"], m["horizon"])],
+                        key=lambda x: x["evaluations_per_step"])
+            if ms[0] is m:
+                ax.errorbar([x["evaluations_per_step"] for x in ms], [x["normalised_mean"] for x in ms],
+                            yerr=[x["normalised_std"] for x in ms], fmt="o-" if m["kind"] == "icem" else "s--",
+                            capsize=2, alpha=0.8, label=f"model:{m['method']} {m['kind']} H{m['horizon']} "
+                                                        f"(mean ± std, {m['runs']} runs)")
         for (agent, kind, horizon), rows in sorted(groups.items()):
             rows = sorted(rows, key=lambda r: r["evaluations_per_step"])
             y = [r["normalised"] if r["normalised"] is not None else np.nan for r in rows]
