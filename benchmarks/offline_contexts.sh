@@ -7,7 +7,9 @@
 #   METHODS=vanilla,cadm,tmcl,mino,domino,oracle-context ...   # every model method (default: the four below)
 # Writes runs/modelbench/<env>-s<SEEDS>/ and .../<env>-hsic-s<SEEDS>/ (modelbench.{md,json,png} + jobs/, so a
 # killed or extended run trains only what is missing) and copies modelbench.md and .png into docs/modelbench/.
-# Time on the 2-core CPU: Pendulum ≈ 4.8 min per (method, seed) per core, HalfCheetah ≈ 7.3 min.
+# Time on the 2-core CPU, one process: Pendulum 1-3 min per (method, seed) (22 min for the 20 of the default),
+# HalfCheetah ≈ 7.3 min. Results already in runs/modelbench/<name>/jobs/ are reused (code changes: pass --fresh
+# through MODELBENCH_ARGS=--fresh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DOMINO=${DOMINO:-.venv/bin/domino}
@@ -17,7 +19,9 @@ METHODS=${METHODS:-vanilla,tmcl,domino,oracle-context}
 BUDGET=(--set model.lr=1e-3 --set model.epochs=50)
 bench() {  # NAME, modelbench arguments...
   local name=$1; shift
-  "$DOMINO" modelbench "$@" --seeds "$SEEDS" "${BUDGET[@]}" --out "runs/modelbench/$name" ${JOBS:+--jobs "$JOBS"}
+  # shellcheck disable=SC2086  # MODELBENCH_ARGS: extra flags, word-split on purpose
+  "$DOMINO" modelbench "$@" --seeds "$SEEDS" "${BUDGET[@]}" --out "runs/modelbench/$name" ${JOBS:+--jobs "$JOBS"} \
+    ${MODELBENCH_ARGS:-}
   mkdir -p "docs/modelbench/$name"
   cp "runs/modelbench/$name/modelbench.md" "runs/modelbench/$name/modelbench.png" "docs/modelbench/$name/"
 }

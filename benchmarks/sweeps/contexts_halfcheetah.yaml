@@ -2,7 +2,7 @@
 # DOMINO (not MINO / CaDM) + the oracle and random rows, 3 seeds, preset `learn` (the Pendulum / CartPole
 # tables' preset, benchmarks/sweeps/contexts_loop.yaml), one trial at a time.
 #   domino sweep --config benchmarks/sweeps/contexts_halfcheetah.yaml   # runs/contexts/halfcheetah-m-d/...
-#   domino report runs/contexts --out docs/learning_contexts
+#   domino report runs/contexts/halfcheetah-m-d --out docs/learning_contexts/halfcheetah
 description: Contexts loop table, preset learn, 3 seeds, HalfCheetah-m-d (three learned methods)
 envs: [halfcheetah-m-d]
 methods: [oracle, random, vanilla, domino, tmcl]
