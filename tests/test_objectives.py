@@ -450,6 +450,11 @@ def test_context_cka_equals_the_loop_form_and_hsic_its_trace_formula():
     assert float(hsic(k, l)) == pytest.approx(float(torch.trace(k @ h @ l @ h)) / (B - 1) ** 2, rel=1e-10)
     assert torch.allclose(torch.diagonal(got), torch.ones(3, dtype=torch.float64))
     assert float(got[0, 2]) > float(got[0, 1])  # the dependent pair scores higher
+    dup = c.detach().clone()
+    dup[:, 3] = dup[:, 2]  # two identical windows (e.g. zero-padded anchors): zero distances, finite gradient
+    dup.requires_grad_(True)
+    context_cka(dup)[0, 1].backward()
+    assert torch.isfinite(dup.grad).all() and dup.grad.abs().sum() > 0
     with pytest.raises(ValueError, match=r"\[N, B, D\]"):
         context_cka(c[0])
     with pytest.raises(ValueError, match="B >= 2"):
