@@ -292,8 +292,6 @@ def format_table(result: dict) -> str:
             mark = " (paper)" if r["is_paper"] else ""
             lines.append(f"| {name} | {r['agent']} | {r['label']}{mark} | {r['evaluations_per_step']:,} | "
                          f"{r['mean_return']:.1f} | {norm} | {r['ms_per_env_step']:.1f} |")
-    for env_id, e in result["envs"].items():
-        name = env_id.removeprefix("domino/").removesuffix("-v0")
         for m in e.get("model_summary", []):
             if m["runs"] > 1:
                 mark = " (paper)" if m["is_paper"] else ""
@@ -323,14 +321,13 @@ def plot(result: dict, path: str | Path) -> None:
         for r in e["rows"]:
             if not (summary and "method" in r):  # several runs: their mean ± std below, not one line per run
                 groups.setdefault((r["agent"], r["kind"], r["horizon"]), []).append(r)
-        for m in summary:
-            ms = sorted([x for x in summary if (x["method"], x["kind"], x["horizon"]) == (m["method"], m["kind"], m["horizon"])],
-                        key=lambda x: x["evaluations_per_step"])
-            if ms[0] is m:
-                ax.errorbar([x["evaluations_per_step"] for x in ms], [x["normalised_mean"] for x in ms],
-                            yerr=[x["normalised_std"] for x in ms], fmt="o-" if m["kind"] == "icem" else "s--",
-                            capsize=2, alpha=0.8, label=f"model:{m['method']} {m['kind']} H{m['horizon']} "
-                                                        f"(mean ± std, {m['runs']} runs)")
+        mean_groups: dict[tuple[str, str, int], list[dict]] = {}
+        for m in summary:  # model_summary is sorted by evaluations per step within each method
+            mean_groups.setdefault((m["method"], m["kind"], m["horizon"]), []).append(m)
+        for (method, kind, horizon), ms in sorted(mean_groups.items()):
+            ax.errorbar([x["evaluations_per_step"] for x in ms], [x["normalised_mean"] for x in ms],
+                        yerr=[x["normalised_std"] for x in ms], fmt="o-" if kind == "icem" else "s--", capsize=2,
+                        alpha=0.8, label=f"model:{method} {kind} H{horizon} (mean ± std, {ms[0]['runs']} runs)")
         for (agent, kind, horizon), rows in sorted(groups.items()):
             rows = sorted(rows, key=lambda r: r["evaluations_per_step"])
             y = [r["normalised"] if r["normalised"] is not None else np.nan for r in rows]

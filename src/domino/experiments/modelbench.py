@@ -868,11 +868,11 @@ def run_modelbench(
     results: list[dict] = []
     data_id = spec.key() if data is None else f"{Path(train_dir).resolve()}:{n_train}"
     files = {(a["cfg"]["method"], a["cfg"]["seed"]): job_file(out, a, data_id) for a in args}
-    reused = [a for a in args if files[(a["cfg"]["method"], a["cfg"]["seed"])].exists()] if reuse else []
+    reused = [f for f in files.values() if f.exists()] if reuse else []
     if reused:
         log(f"modelbench: reusing {len(reused)} finished (method, seed) result(s) from {out / 'jobs'} "
             "(same data, config and budget; --fresh retrains them)")
-    args = [a for a in args if a not in reused]
+    args = [a for a, f in zip(args, files.values()) if f not in reused]
 
     def done(res: dict, cached: bool = False) -> None:
         if not cached:
@@ -883,8 +883,8 @@ def run_modelbench(
             f"train {res['train']['seconds']:.0f} s, eval {res['eval_seconds']:.0f} s; one-step test {tm['one_step']:.4g} "
             f"({tm['x_zero_change']:.3g} x zero-change), {max(ks)}-step {tm['kstep'][str(max(ks))]:.4g}")
 
-    for a in reused:
-        done(json.loads(files[(a["cfg"]["method"], a["cfg"]["seed"])].read_text()), cached=True)
+    for f in reused:
+        done(json.loads(f.read_text()), cached=True)
     if jobs == 1 or len(args) <= 1:
         for a in args:
             done(_job(a))

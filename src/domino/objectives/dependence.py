@@ -47,6 +47,7 @@ def context_cka(contexts: torch.Tensor, normalize: bool = True) -> torch.Tensor:
     if contexts.ndim != 3:
         raise ValueError(f"context_cka wants contexts [N, B, D], got {tuple(contexts.shape)}")
     x = F.normalize(contexts, dim=-1) if normalize else contexts
-    kc = _centred(gaussian_gram(x)).flatten(1)  # [N, B²]
-    kc = kc / kc.norm(dim=1, keepdim=True).clamp_min(1e-12)
-    return kc @ kc.T
+    k = gaussian_gram(x)  # [N, B, B]
+    h = hsic(k[:, None], k[None])  # [N, N]
+    scale = torch.diagonal(h).clamp_min(1e-24).sqrt()
+    return h / (scale[:, None] * scale[None])
