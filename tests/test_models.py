@@ -10,6 +10,7 @@ import torch.nn.functional as F
 import yaml
 
 from domino.data import History, next_obs_from_target
+from domino.data.processing import delta_mask, input_selection, model_input_obs, raw_model_input
 from domino.envs.registry import ModelSpec
 from domino.methods import METHOD_TABLE, METHODS, ModelConfig, model_config
 from domino.models import ContextEncoder, MomentumEncoder, MultiHeadEnsemble, WorldModel, soft_bound_logvar
@@ -202,7 +203,8 @@ def test_predict_raw_space_and_mixture() -> None:
     ref_mean = next_obs_from_target(obs, mn * wm.target_norm.std + wm.target_norm.mean, SPEC)
     torch.testing.assert_close(mean, ref_mean, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(std, (0.5 * lvn).exp() * wm.target_norm.std, rtol=1e-5, atol=1e-6)
-    assert torch.equal(mean[..., 0], (mn * wm.target_norm.std + wm.target_norm.mean)[..., 0])  # absolute dim
+    torch.testing.assert_close(mean[..., 0], (mn * wm.target_norm.std + wm.target_norm.mean)[..., 0], rtol=1e-6,
+                               atol=1e-6)  # absolute dim: the target itself, obs not added
     # head None: equal-weight mixture of the 3 heads
     mix_mean, mix_std = wm.predict(obs, act, ctx, None)
     var = lv_all.exp()
@@ -211,6 +213,52 @@ def test_predict_raw_space_and_mixture() -> None:
     ref = next_obs_from_target(obs, mu * wm.target_norm.std + wm.target_norm.mean, SPEC)
     torch.testing.assert_close(mix_mean, ref, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(mix_std, ref_var.sqrt() * wm.target_norm.std, rtol=1e-4, atol=1e-5)
+
+
+def test_soft_bounded_variance_has_a_closed_form() -> None:
+    """e^soft_bound(lv) = e^min + e^max · sigmoid(lv − max) (what FixedParts' std uses), over 80 nats of lv."""
+    lv = torch.linspace(-40, 40, 2001, dtype=torch.float64)[:, None]
+    lo, hi = torch.tensor([-10.0, -3.0, 0.2], dtype=torch.float64), torch.tensor([0.5, 2.0, 0.7], dtype=torch.float64)
+    ref = soft_bound_logvar(lv, lo, hi).exp()
+    torch.testing.assert_close(lo.exp() + hi.exp() * torch.sigmoid(lv - hi), ref, rtol=1e-12, atol=0.0)
+
+
+@pytest.mark.parametrize("spec", [SPEC, ModelSpec(), ModelSpec(angle_dims=(0, 5), dropped_input_dims=(5, 6))])
+def test_raw_model_input_and_delta_mask_reproduce_the_model_layout(spec: ModelSpec) -> None:
+    """cat(model_input_obs(obs), act) = raw_model_input(obs, act) @ input_selection, next = target + obs·mask: exact."""
+    obs, act, target = torch.randn(4, 5, OBS) * 3, torch.rand(4, 5, ACT), torch.randn(4, 5, OBS)
+    ref = torch.cat([model_input_obs(obs, spec), act], dim=-1)
+    sel = input_selection(OBS, ACT, spec)
+    assert sel.shape == (OBS + 2 * len(set(spec.angle_dims) - set(spec.dropped_input_dims)) + ACT, ref.shape[-1])
+    assert torch.equal(raw_model_input(obs, act, spec) @ sel, ref)
+    assert torch.equal(torch.addcmul(target, obs, delta_mask(OBS, spec)), next_obs_from_target(obs, target, spec))
+
+
+@pytest.mark.parametrize("method, head", [("tmcl", [2, 0, 1]), ("vanilla", None), ("domino", [1, 1, 0])])
+def test_fixed_parts_fold_the_normalisers_into_the_weights(method: str, head: list[int] | None) -> None:
+    """predict (normalisers folded into the first layer and the head, fixed parts once per plan) equals the unfolded
+    model: normalise, forward, soft bound, un-normalise, even with inputs far from 0 and small scales."""
+    wm = _world_model(method, ensemble_size=3)
+    g = _gen(5)
+    with torch.no_grad():
+        wm.obs_norm.mean.copy_(torch.randn(wm.obs_norm.dim, generator=g) * 30)  # |mean| / std up to ~300
+        wm.obs_norm.std.copy_(torch.rand(wm.obs_norm.dim, generator=g) * 0.5 + 0.1)
+        wm.forward_model.max_logvar.copy_(torch.rand(OBS, generator=g))
+    B, R = 3, 4
+    obs = wm.obs_norm.mean[None, None, None, : OBS] + torch.randn(3, B, R, OBS, generator=g)
+    act = torch.rand(3, B, R, ACT, generator=g) * 2 - 1
+    ctx = wm.encode(_history(B)) if wm.context_size else None
+    heads = None if head is None else torch.tensor(head)
+    with torch.no_grad():
+        mean, std = wm.predict(obs, act, ctx, heads)
+        fixed = wm.fixed_parts(ctx, heads, B)
+        again = wm.predict_fixed(obs, act, fixed)
+        m_n, lv = wm.forward_normalised(obs, act, ctx, heads if heads is not None else torch.zeros(B, dtype=torch.long))
+    assert fixed.first_bias.shape == (3, B, 1, 16) and fixed.head_weight.shape[-1] == 2 * OBS
+    ref_mean = next_obs_from_target(obs, wm.target_norm.inverse(m_n), SPEC)
+    torch.testing.assert_close(mean, ref_mean, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(std, (0.5 * lv).exp() * wm.target_norm.std, rtol=1e-5, atol=1e-7)
+    assert torch.equal(again[0], mean) and torch.equal(again[1], std)
 
 
 def test_cadm_backward_model_shapes() -> None:

@@ -65,6 +65,37 @@ def model_input_obs(obs: torch.Tensor, spec: ModelSpec) -> torch.Tensor:
     return torch.cat(parts, dim=-1)
 
 
+def raw_model_input(obs: torch.Tensor, act: torch.Tensor, spec: ModelSpec) -> torch.Tensor:
+    """obs [..., o], act [..., a] -> [..., o + 2·n_angles + a]: obs itself, sin and cos of its angle dims, act (one
+    cat, no gather of the kept dims); ``cat(model_input_obs(obs), act) == raw_model_input @ input_selection``."""
+    _, angles = _input_layout(spec, obs.shape[-1])
+    if not angles:
+        return torch.cat([obs, act], dim=-1)
+    idx = _cached(("angle", spec, obs.shape[-1], obs.device), lambda: torch.tensor(angles, device=obs.device))
+    a = obs.index_select(-1, idx)
+    return torch.cat([obs, torch.sin(a), torch.cos(a), act], dim=-1)
+
+
+def input_selection(obs_dim: int, act_dim: int, spec: ModelSpec) -> torch.Tensor:
+    """0/1 matrix [o + 2·n_angles + a, input_obs_dim + a] placing ``raw_model_input``'s columns in the order of
+    ``cat(model_input_obs(obs), act)``."""
+    plain, angles = _input_layout(spec, obs_dim)
+    raw_obs = obs_dim + 2 * len(angles)
+    rows = list(plain) + [obs_dim + i for i in range(2 * len(angles))] + [raw_obs + j for j in range(act_dim)]
+    sel = torch.zeros(raw_obs + act_dim, len(rows))  # model input column j <- raw column rows[j]
+    sel[rows, range(len(rows))] = 1.0
+    return sel
+
+
+def delta_mask(obs_dim: int, spec: ModelSpec) -> torch.Tensor:
+    """[o]: 1 where the target is Δs, 0 where it is the next value (``absolute_target_dims``), so that
+    ``next_obs_from_target(obs, target) == target + obs * delta_mask``."""
+    _check_dims(spec, obs_dim)
+    mask = torch.ones(obs_dim)
+    mask[list(set(spec.absolute_target_dims))] = 0.0
+    return mask
+
+
 def _absolute_index(spec: ModelSpec, obs: torch.Tensor) -> torch.Tensor | None:
     if not spec.absolute_target_dims:
         return None

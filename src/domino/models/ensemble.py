@@ -69,11 +69,15 @@ class MultiHeadEnsemble(nn.Module):
     def trunk(self, x: torch.Tensor, context: torch.Tensor | None) -> torch.Tensor:
         """x [E, B, R, in_dim], context [B, C] (shared by the R rows of env b) -> features [E, B, R, hidden]."""
         E, B, R, _ = x.shape
+        h = torch.bmm(x.reshape(E, B * R, self.in_dim), self.weights[0][:, : self.in_dim]).view(E, B, R, -1)
         ctx = self.context_part(context, B)  # [E, B, 1, hidden]
-        h = torch.bmm(x.reshape(E, B * R, self.in_dim), self.weights[0][:, : self.in_dim])
-        h = h.view(E, B, R, -1).add_(ctx) if not torch.is_grad_enabled() else h.view(E, B, R, -1) + ctx
+        return self.hidden(h.add_(ctx) if not torch.is_grad_enabled() else h + ctx)
+
+    def hidden(self, pre: torch.Tensor) -> torch.Tensor:
+        """The first layer's pre-activation [E, B, R, hidden] (context part included) -> the last features, same shape."""
+        E, B, R, _ = pre.shape
         inplace = not torch.is_grad_enabled()
-        h = F.silu(h, inplace=inplace).view(E, B * R, -1)
+        h = F.silu(pre, inplace=inplace).view(E, B * R, -1)
         for w, b in zip(self.weights[1:], self.biases[1:]):
             h = F.silu(torch.baddbmm(b, h, w), inplace=inplace)
         return h.view(E, B, R, -1)
@@ -87,14 +91,16 @@ class MultiHeadEnsemble(nn.Module):
         mean, logvar = out.split(self.out_dim, dim=-1)
         return mean, soft_bound_logvar(logvar, self.min_logvar, self.max_logvar)
 
+    def selected_heads(self, head: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """head [B] long -> (weight [E, B, hidden, 2o], bias [E, B, 1, 2o]) of head[b]; B = 1 (broadcast) for one head."""
+        if self.num_heads == 1:
+            return self.out_weight[:, 0].unsqueeze(1), self.out_bias[:, 0].unsqueeze(1)
+        return self.out_weight.index_select(1, head), self.out_bias.index_select(1, head)  # (advanced indexing: 19x slower)
+
     def head_select(self, h: torch.Tensor, head: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """h [E, B, R, hidden], head [B] long -> (mean, logvar) of head[b] only, each [E, B, R, out]."""
-        if self.num_heads == 1:
-            w, b = self.out_weight[:, 0].unsqueeze(1), self.out_bias[:, 0].unsqueeze(1)  # [E, 1, K, 2o], [E, 1, 1, 2o]
-        else:
-            w, b = self.out_weight[:, head], self.out_bias[:, head]  # [E, B, K, 2o], [E, B, 1, 2o]
-        out = torch.matmul(h, w) + b  # [E, B, R, 2o]
-        mean, logvar = out.split(self.out_dim, dim=-1)
+        w, b = self.selected_heads(head)
+        mean, logvar = (torch.matmul(h, w) + b).split(self.out_dim, dim=-1)  # [E, B, R, 2o]
         return mean, soft_bound_logvar(logvar, self.min_logvar, self.max_logvar)
 
     def forward(

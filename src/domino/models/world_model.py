@@ -2,16 +2,38 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
 from domino.data.normalizer import Normalizer
-from domino.data.processing import input_obs_dim, model_input_obs, model_target, next_obs_from_target
+from domino.data.processing import (
+    delta_mask, input_obs_dim, input_selection, model_input_obs, model_target, raw_model_input,
+)
 from domino.data.windows import History
 from domino.envs.registry import ModelSpec
 from domino.methods import ModelConfig
 from domino.models.encoder import ContextEncoder, MomentumEncoder
 from domino.models.ensemble import MultiHeadEnsemble
+
+
+class FixedParts(NamedTuple):
+    """What a planning call holds fixed over its imagined steps, computed once per call by ``WorldModel.fixed_parts``.
+
+    The normalisers are folded into the weights: the first layer acts on raw (obs ‖ sin, cos of the angles ‖ act),
+    its per-env bias holds the context part and the normalisers' shift; each env's head outputs the raw target
+    mean and ``logvar − max_logvar``, whose soft-bounded variance (``soft_bound_logvar``) in raw units is, exactly,
+    var_floor + var_span · sigmoid(·) (e^lv2 = e^min + e^lv1 and e^lv1 = e^max · sigmoid(lv − max)).
+    """
+
+    first_weight: torch.Tensor  # [E, o + 2·angles + a, hidden]
+    first_bias: torch.Tensor  # [E, B, 1, hidden]
+    head_weight: torch.Tensor | None  # [E, B or 1, hidden, 2o]; None = every head (the mixture, unfolded)
+    head_bias: torch.Tensor | None  # [E, B or 1, 1, 2o]
+    var_floor: torch.Tensor  # [o]: e^min_logvar · target std²
+    var_span: torch.Tensor  # [o]: e^max_logvar · target std²
+    delta_mask: torch.Tensor  # [o]: next = target + obs · delta_mask
 
 
 class WorldModel(nn.Module):
@@ -174,24 +196,52 @@ class WorldModel(nn.Module):
         head = torch.zeros(x.shape[1], dtype=torch.long, device=x.device)
         return self.backward_model(x, self._ctx(context), head)
 
+    def fixed_parts(self, context: torch.Tensor | None, head: torch.Tensor | None, num_envs: int) -> FixedParts:
+        """:class:`FixedParts` for context [B, C] and head [B] long (None = the equal-weight mixture of the heads)."""
+        ens = self.forward_model
+        w_in = ens.weights[0][:, : ens.in_dim]  # [E, in_obs + a, hidden], rows in model_input's order
+        mu = torch.cat([self.obs_norm.mean, self.act_norm.mean])
+        sd = torch.cat([self.obs_norm.std, self.act_norm.std])
+        sel = input_selection(self.obs_dim, self.act_dim, self.spec).to(w_in)
+        first_weight = sel @ (w_in / sd[:, None])  # raw input row -> its model-input row (0/1 placement: exact)
+        first_bias = ens.context_part(self._ctx(context), num_envs) - ((mu / sd) @ w_in)[:, None, None]
+        ts, tm = self.target_norm.std, self.target_norm.mean
+        if head is None and self.num_heads == 1:
+            head = torch.zeros(num_envs, dtype=torch.long, device=w_in.device)
+        head_weight = head_bias = None
+        if head is not None:
+            w, b = ens.selected_heads(head)
+            o = self.obs_dim
+            head_weight = torch.cat([w[..., :o] * ts, w[..., o:]], dim=-1)
+            head_bias = torch.cat([b[..., :o] * ts + tm, b[..., o:] - ens.max_logvar], dim=-1)
+        var = ts.square()
+        return FixedParts(first_weight, first_bias, head_weight, head_bias, ens.min_logvar.exp() * var,
+                          ens.max_logvar.exp() * var, delta_mask(self.obs_dim, self.spec).to(ts))
+
+    def predict_fixed(self, obs: torch.Tensor, act: torch.Tensor, fixed: FixedParts) -> tuple[torch.Tensor, torch.Tensor]:
+        """Next-observation Gaussian in raw space: obs [E, B, R, o], act [E, B, R, a] -> (mean, std), each [E, B, R, o]."""
+        ens = self.forward_model
+        E, B, R, _ = obs.shape
+        z = raw_model_input(obs, act, self.spec)
+        pre = torch.bmm(z.view(E, B * R, -1), fixed.first_weight).view(E, B, R, -1)
+        h = ens.hidden(pre.add_(fixed.first_bias) if not torch.is_grad_enabled() else pre + fixed.first_bias)
+        if fixed.head_weight is None:  # every head, normalised: the mixture's moments, then raw units
+            mean_n, logvar = ens.heads_all(h)  # [E, B, R, H, o]
+            var = logvar.exp()
+            mix_mean = mean_n.mean(-2)
+            mix_var = (var + mean_n.square()).mean(-2) - mix_mean.square()
+            target, std = self.target_norm.inverse(mix_mean), mix_var.clamp_min(0).sqrt() * self.target_norm.std
+        else:
+            target, shifted_logvar = (torch.matmul(h, fixed.head_weight) + fixed.head_bias).split(self.obs_dim, dim=-1)
+            std = torch.addcmul(fixed.var_floor, fixed.var_span, torch.sigmoid(shifted_logvar)).sqrt_()
+        return torch.addcmul(target, obs, fixed.delta_mask), std
+
     def predict(
         self, obs: torch.Tensor, act: torch.Tensor, context: torch.Tensor, head: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Next-observation Gaussian in raw space.
+        """Next-observation Gaussian in raw space (``predict_fixed`` of ``fixed_parts``).
 
         obs [E, B, R, o], act [E, B, R, a], context [B, C] (shared by the R rows of env b), head [B] long
         (None = the equal-weight mixture of the heads) -> (mean, std), each [E, B, R, o].
         """
-        if head is None and self.num_heads > 1:
-            mean_n, logvar = self.forward_normalised(obs, act, context, None)  # [E, B, R, H, o]
-            var = logvar.exp()
-            mix_mean = mean_n.mean(-2)
-            mix_var = (var + mean_n.square()).mean(-2) - mix_mean.square()  # mixture moments
-            mean_n, std_n = mix_mean, mix_var.clamp_min(0).sqrt()
-        else:
-            if head is None:
-                head = torch.zeros(obs.shape[1], dtype=torch.long, device=obs.device)
-            mean_n, logvar = self.forward_normalised(obs, act, context, head)
-            std_n = (0.5 * logvar).exp()
-        target = self.target_norm.inverse(mean_n)
-        return next_obs_from_target(obs, target, self.spec), std_n * self.target_norm.std
+        return self.predict_fixed(obs, act, self.fixed_parts(context, head, obs.shape[1]))

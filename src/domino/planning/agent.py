@@ -344,26 +344,39 @@ class MPCAgent:
         err = torch.where(valid[:, None], err, torch.zeros((), device=self.device))
         return err.sum(-1) / self._r_count.clamp(min=1)[:, None].to(err.dtype)
 
+    def _fixed_parts(self, ctx: torch.Tensor, head: torch.Tensor | None, num_envs: int):
+        """What every imagined step of one plan shares: the model's ``fixed_parts`` (computed once per plan) if it
+        has them, else (context, head) for ``predict``."""
+        if hasattr(self.model, "predict_fixed"):
+            return self.model.fixed_parts(ctx, head, num_envs)
+        return ctx, head
+
+    def _predict(self, s: torch.Tensor, a: torch.Tensor, fixed) -> tuple[torch.Tensor, torch.Tensor]:
+        if hasattr(self.model, "predict_fixed"):
+            return self.model.predict_fixed(s, a, fixed)
+        return self.model.predict(s, a, *fixed)
+
     def _imagine_step(
-        self, s: torch.Tensor, a: torch.Tensor, ctx: torch.Tensor, head: torch.Tensor | None, eps: torch.Tensor | None
+        self, s: torch.Tensor, a: torch.Tensor, fixed, eps: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """One imagined step of s [E', B, R, o] (E' = E, or 1 for ``average``) under a [E', B, R, a]."""
+        """One imagined step of s [E', B, R, o] (E' = E, or 1 for ``average``) under a [E', B, R, a];
+        ``fixed``: :meth:`_fixed_parts` of the plan's contexts and heads."""
         e = int(self.model.ensemble_size)
         average = self.propagation == "average"
         s_in = s.expand(e, *s.shape[1:]).contiguous() if average else s
         a_in = a.expand(e, *a.shape[1:]) if average else a
         if self.precision == "bf16":
             with torch.autocast(device_type=s.device.type, dtype=torch.bfloat16):
-                mean, std = self.model.predict(s_in, a_in, ctx, head)  # [E, B, R, o]
+                mean, std = self._predict(s_in, a_in, fixed)  # [E, B, R, o]
             mean, std = mean.float(), std.float()  # the imagined state itself stays fp32
         else:
-            mean, std = self.model.predict(s_in, a_in, ctx, head)  # [E, B, R, o]
+            mean, std = self._predict(s_in, a_in, fixed)  # [E, B, R, o]
         if average:
             nxt = mean.mean(dim=0, keepdim=True)  # [1, B, R, o]: the members' average prediction
         elif eps is None:
             nxt = mean  # "mean": each member's deterministic prediction
         else:
-            nxt = mean + std * eps
+            nxt = torch.addcmul(mean, std, eps)
         rew = self.reward_fn(s, a, nxt)  # [E', B, R]
         done = None if self.termination_fn is None else self.termination_fn(s, a, nxt).bool()
         return nxt, rew, done
@@ -386,6 +399,7 @@ class MPCAgent:
         e = 1 if self.propagation == "average" else ens
         pe = self.particles // ens if self.propagation == "ts_inf" else 1
         noisy = self.propagation == "ts_inf"
+        fixed = self._fixed_parts(ctx, head, obs.shape[0])
 
         def objective(actions: torch.Tensor) -> torch.Tensor:  # [B, P, T, A] -> [B, P]
             b, p, t, a = actions.shape
@@ -397,7 +411,7 @@ class MPCAgent:
             zero = torch.zeros((), device=obs.device)
             for k in range(t):
                 eps = torch.randn(s.shape, generator=self.generator, device=obs.device) if noisy else None
-                s_next, rew, done = self._step(s, acts[k].unsqueeze(0).expand(e, b, r, a), ctx, head, eps)
+                s_next, rew, done = self._step(s, acts[k].unsqueeze(0).expand(e, b, r, a), fixed, eps)
                 if done is None:
                     ret = ret + rew
                 else:
