@@ -240,12 +240,11 @@ def test_fixed_parts_fold_the_normalisers_into_the_weights(method: str, head: li
     model: normalise, forward, soft bound, un-normalise, even with inputs far from 0 and small scales."""
     wm = _world_model(method, ensemble_size=3)
     g = _gen(5)
-    with torch.no_grad():
-        wm.obs_norm.mean.copy_(torch.randn(wm.obs_norm.dim, generator=g) * 30)  # |mean| / std up to ~300
-        wm.obs_norm.std.copy_(torch.rand(wm.obs_norm.dim, generator=g) * 0.5 + 0.1)
-        wm.forward_model.max_logvar.copy_(torch.rand(OBS, generator=g))
     B, R = 3, 4
-    obs = wm.obs_norm.mean[None, None, None, : OBS] + torch.randn(3, B, R, OBS, generator=g)
+    obs = torch.randn(OBS, generator=g) * 30 + 0.2 * torch.randn(3, B, R, OBS, generator=g)  # |mean| / std ~ 150
+    with torch.no_grad():
+        wm.obs_norm.fit(model_input_obs(obs, SPEC).reshape(-1, wm.obs_norm.dim))
+        wm.forward_model.max_logvar.copy_(torch.rand(OBS, generator=g))
     act = torch.rand(3, B, R, ACT, generator=g) * 2 - 1
     ctx = wm.encode(_history(B)) if wm.context_size else None
     heads = None if head is None else torch.tensor(head)
@@ -259,6 +258,13 @@ def test_fixed_parts_fold_the_normalisers_into_the_weights(method: str, head: li
     torch.testing.assert_close(mean, ref_mean, rtol=1e-5, atol=1e-4)
     torch.testing.assert_close(std, (0.5 * lv).exp() * wm.target_norm.std, rtol=1e-5, atol=1e-7)
     assert torch.equal(again[0], mean) and torch.equal(again[1], std)
+    # bfloat16 autocast (planner.precision bf16): the means are subtracted in fp32 before the matmul, so the folded
+    # model is no less accurate than the unfolded one (folding them into the bias would cancel |mean|/std ~ 300 in bf16)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        bf_mean = wm.predict(obs, act, ctx, heads)[0].float()
+        bf_m_n = wm.forward_normalised(obs, act, ctx, heads if heads is not None else torch.zeros(B, dtype=torch.long))[0]
+    bf_ref = next_obs_from_target(obs, wm.target_norm.inverse(bf_m_n.float()), SPEC)
+    assert (bf_mean - ref_mean).abs().max() <= 2 * (bf_ref - ref_mean).abs().max() + 1e-3
 
 
 def test_cadm_backward_model_shapes() -> None:

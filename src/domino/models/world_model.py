@@ -21,14 +21,17 @@ from domino.models.ensemble import MultiHeadEnsemble
 class FixedParts(NamedTuple):
     """What a planning call holds fixed over its imagined steps, computed once per call by ``WorldModel.fixed_parts``.
 
-    The normalisers are folded into the weights: the first layer acts on raw (obs ‖ sin, cos of the angles ‖ act),
-    its per-env bias holds the context part and the normalisers' shift; each env's head outputs the raw target
-    mean and ``logvar − max_logvar``, whose soft-bounded variance (``soft_bound_logvar``) in raw units is, exactly,
-    var_floor + var_span · sigmoid(·) (e^lv2 = e^min + e^lv1 and e^lv1 = e^max · sigmoid(lv − max)).
+    The normalisers are folded into the weights: the first layer acts on raw (obs ‖ sin, cos of the angles ‖ act)
+    minus the input normalisers' means (subtracted before the matmul, not folded into the bias, so that a large
+    mean over a small std cancels in fp32, not inside a bf16 matmul), with the scales folded into its weight and
+    zero rows for the dims the model does not read; its per-env bias is the context part; each env's head outputs
+    the raw target mean and ``logvar − max_logvar``, whose soft-bounded variance (``soft_bound_logvar``) in raw
+    units is, exactly, var_floor + var_span · sigmoid(·) (e^lv2 = e^min + e^lv1, e^lv1 = e^max · sigmoid(lv − max)).
     """
 
-    first_weight: torch.Tensor  # [E, o + 2·angles + a, hidden]
-    first_bias: torch.Tensor  # [E, B, 1, hidden]
+    input_shift: torch.Tensor  # [o + 2·angles + a]: the normalisers' means at their raw columns, 0 elsewhere
+    first_weight: torch.Tensor  # [E, o + 2·angles + a, hidden]: the first layer over the normalisers' stds
+    first_bias: torch.Tensor  # [E, B, 1, hidden]: the context part
     head_weight: torch.Tensor | None  # [E, B or 1, hidden, 2o]; None = every head (the mixture, unfolded)
     head_bias: torch.Tensor | None  # [E, B or 1, 1, 2o]
     var_floor: torch.Tensor  # [o]: e^min_logvar · target std²
@@ -197,14 +200,19 @@ class WorldModel(nn.Module):
         return self.backward_model(x, self._ctx(context), head)
 
     def fixed_parts(self, context: torch.Tensor | None, head: torch.Tensor | None, num_envs: int) -> FixedParts:
-        """:class:`FixedParts` for context [B, C] and head [B] long (None = the equal-weight mixture of the heads)."""
+        """:class:`FixedParts` for context [B, C] and head [B] long (None = the equal-weight mixture of the heads),
+        computed in fp32 even under autocast (a bf16 fold would round the input means, e.g. 30 ± 0.1)."""
+        with torch.autocast(self.forward_model.out_weight.device.type, enabled=False):  # folded in fp32
+            return self._fixed_parts(context, head, num_envs)
+
+    def _fixed_parts(self, context: torch.Tensor | None, head: torch.Tensor | None, num_envs: int) -> FixedParts:
         ens = self.forward_model
         w_in = ens.weights[0][:, : ens.in_dim]  # [E, in_obs + a, hidden], rows in model_input's order
         mu = torch.cat([self.obs_norm.mean, self.act_norm.mean])
         sd = torch.cat([self.obs_norm.std, self.act_norm.std])
         sel = input_selection(self.obs_dim, self.act_dim, self.spec).to(w_in)
         first_weight = sel @ (w_in / sd[:, None])  # raw input row -> its model-input row (0/1 placement: exact)
-        first_bias = ens.context_part(self._ctx(context), num_envs) - ((mu / sd) @ w_in)[:, None, None]
+        first_bias = ens.context_part(self._ctx(context), num_envs)
         ts, tm = self.target_norm.std, self.target_norm.mean
         if head is None and self.num_heads == 1:
             head = torch.zeros(num_envs, dtype=torch.long, device=w_in.device)
@@ -215,14 +223,14 @@ class WorldModel(nn.Module):
             head_weight = torch.cat([w[..., :o] * ts, w[..., o:]], dim=-1)
             head_bias = torch.cat([b[..., :o] * ts + tm, b[..., o:] - ens.max_logvar], dim=-1)
         var = ts.square()
-        return FixedParts(first_weight, first_bias, head_weight, head_bias, ens.min_logvar.exp() * var,
+        return FixedParts(sel @ mu, first_weight, first_bias, head_weight, head_bias, ens.min_logvar.exp() * var,
                           ens.max_logvar.exp() * var, delta_mask(self.obs_dim, self.spec).to(ts))
 
     def predict_fixed(self, obs: torch.Tensor, act: torch.Tensor, fixed: FixedParts) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-observation Gaussian in raw space: obs [E, B, R, o], act [E, B, R, a] -> (mean, std), each [E, B, R, o]."""
         ens = self.forward_model
         E, B, R, _ = obs.shape
-        z = raw_model_input(obs, act, self.spec)
+        z = raw_model_input(obs, act, self.spec) - fixed.input_shift
         pre = torch.bmm(z.view(E, B * R, -1), fixed.first_weight).view(E, B, R, -1)
         h = ens.hidden(pre.add_(fixed.first_bias) if not torch.is_grad_enabled() else pre + fixed.first_bias)
         if fixed.head_weight is None:  # every head, normalised: the mixture's moments, then raw units
