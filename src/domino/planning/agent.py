@@ -13,7 +13,9 @@ Per control step and per env (all B envs in one batch):
 3. the planner (``cem.py``: CEM, or iCEM by ``kind``) scores each candidate by imagined rollouts,
    with one of three ``propagation`` modes; the score is the undiscounted sum of the known reward
    over the horizon, averaged over the rollouts; with a termination fn a rollout's rewards after
-   its terminating step do not count (the terminating step's own reward does, as in the env):
+   its terminating step do not count (the terminating step's own reward does, as in the env); what
+   every imagined step of a planning call shares (the context part of the first layer, each env's head,
+   the normalisers folded into the weights: ``WorldModel.fixed_parts``) is computed once per call:
 
    * ``ts_inf`` (PETS, the default): ``particles`` rollouts, each fixed to one ensemble member for
      the whole horizon (``particles / E`` per member), next = mean + std·ε. Cost: ``particles``

@@ -11,7 +11,12 @@ from domino.data import History  # the (Δs, a) history windows [..., Hp, .]
 
 @runtime_checkable
 class PlanningModel(Protocol):
-    """A (context-conditioned, multi-head) ensemble dynamics model in raw observation space."""
+    """A (context-conditioned, multi-head) ensemble dynamics model in raw observation space.
+
+    A model may also offer ``fixed_parts(context, head, num_envs)`` and ``predict_fixed(obs, act, fixed)``
+    (``WorldModel`` does): the agent then computes what a planning call's imagined steps share once per
+    call instead of once per step; ``predict`` must equal ``predict_fixed`` of ``fixed_parts``.
+    """
 
     ensemble_size: int
     num_heads: int
