@@ -8,7 +8,8 @@
 # Writes runs/modelbench/<env>-s<SEEDS>/ and .../<env>-hsic-s<SEEDS>/ (modelbench.{md,json,png} + jobs/, so a
 # killed or extended run trains only what is missing) and copies modelbench.md and .png into docs/modelbench/.
 # Time on the 2-core CPU, one process: Pendulum 1-3 min per (method, seed) (22 min for the 20 of the default),
-# HalfCheetah ≈ 7.3 min. Results already in runs/modelbench/<name>/jobs/ are reused (code changes: pass --fresh
+# HalfCheetah 1-2 min on a free core (53 min for the 20, 16 min for the hsic row, other jobs on the other core;
+# 7.3 min each in an earlier session with two sweeps beside it). Results already in runs/modelbench/<name>/jobs/ are reused (code changes: pass --fresh
 # through MODELBENCH_ARGS=--fresh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
