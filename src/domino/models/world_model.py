@@ -240,6 +240,7 @@ class WorldModel(nn.Module):
             mix_var = (var + mean_n.square()).mean(-2) - mix_mean.square()
             target, std = self.target_norm.inverse(mix_mean), mix_var.clamp_min(0).sqrt() * self.target_norm.std
         else:
+            # the bias (raw target means) is added in fp32: inside a bf16 baddbmm it would be rounded
             target, shifted_logvar = (torch.matmul(h, fixed.head_weight) + fixed.head_bias).split(self.obs_dim, dim=-1)
             std = torch.addcmul(fixed.var_floor, fixed.var_span, torch.sigmoid(shifted_logvar)).sqrt_()
         return torch.addcmul(target, obs, fixed.delta_mask), std
