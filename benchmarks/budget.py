@@ -26,11 +26,10 @@ def main() -> None:
     a = p.parse_args()
     envs = None
     if a.envs:
-        from domino.bench.budget import ENVS, QUICK_ENVS
+        from domino.bench.budget import env_budget
         from domino.envs import env_info
 
-        table = QUICK_ENVS if a.quick else ENVS
-        envs = {env_info(e).id: table.get(env_info(e).id, (200, "corners+train")) for e in a.envs}
+        envs = {env_info(e).id: env_budget(env_info(e).id, a.quick) for e in a.envs}
     result = run(quick=a.quick, envs=envs, run_dir=a.run, random_episodes=a.random_episodes, threads=a.threads,
                  seed=a.seed, out=a.out)
     print(format_table(result))

@@ -69,6 +69,11 @@ QUICK_ENVS: dict[str, tuple[int, str]] = {
 QUICK_PLANNERS = [PLANNERS[0], PLANNERS[5], dict(PAPER)]
 
 
+def env_budget(env_id: str, quick: bool = False) -> tuple[int, str]:
+    """(episode steps, settings mode) of ``env_id`` in the curve; (200, corners+train) for an env not in it."""
+    return (QUICK_ENVS if quick else ENVS).get(env_id, (200, "corners+train"))
+
+
 def planner_config(spec: dict[str, Any], base: Any = None) -> Any:
     """A planner config from ``spec`` (CEMConfig fields) over ``base`` (a CEMConfig / PlannerConfig; default CEMConfig())."""
     base = base if base is not None else CEMConfig()
@@ -170,7 +175,7 @@ def run(
     run_dirs = [] if run_dir is None else [run_dir] if isinstance(run_dir, (str, Path)) else list(run_dir)
     models = [_load_run(d) for d in run_dirs]
     for model in models:
-        envs.setdefault(model["cfg"].env, (QUICK_ENVS if quick else ENVS).get(model["cfg"].env, (200, "corners+train")))
+        envs.setdefault(model["cfg"].env, env_budget(model["cfg"].env, quick))
     result: dict[str, Any] = {"envs": {}, "threads": threads, "seed": seed, "random_episodes": random_episodes,
                               "paper": PAPER, "run_dir": [str(d) for d in run_dirs] if len(run_dirs) > 1
                               else (str(run_dirs[0]) if run_dirs else None)}

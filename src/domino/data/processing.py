@@ -59,10 +59,15 @@ def model_input_obs(obs: torch.Tensor, spec: ModelSpec) -> torch.Tensor:
             idx = _cached(("plain", spec, o, obs.device), lambda: torch.tensor(plain, device=obs.device))
             parts.append(obs.index_select(-1, idx))
     if angles:
-        idx = _cached(("angle", spec, o, obs.device), lambda: torch.tensor(angles, device=obs.device))
-        a = obs.index_select(-1, idx)
-        parts += [torch.sin(a), torch.cos(a)]
+        parts += _sin_cos(obs, spec, angles)
     return torch.cat(parts, dim=-1)
+
+
+def _sin_cos(obs: torch.Tensor, spec: ModelSpec, angles: tuple[int, ...]) -> list[torch.Tensor]:
+    """[sin, cos] of the angle dims of obs [..., o], each [..., n_angles]."""
+    idx = _cached(("angle", spec, obs.shape[-1], obs.device), lambda: torch.tensor(angles, device=obs.device))
+    a = obs.index_select(-1, idx)
+    return [torch.sin(a), torch.cos(a)]
 
 
 def raw_model_input(obs: torch.Tensor, act: torch.Tensor, spec: ModelSpec) -> torch.Tensor:
@@ -71,9 +76,7 @@ def raw_model_input(obs: torch.Tensor, act: torch.Tensor, spec: ModelSpec) -> to
     _, angles = _input_layout(spec, obs.shape[-1])
     if not angles:
         return torch.cat([obs, act], dim=-1)
-    idx = _cached(("angle", spec, obs.shape[-1], obs.device), lambda: torch.tensor(angles, device=obs.device))
-    a = obs.index_select(-1, idx)
-    return torch.cat([obs, torch.sin(a), torch.cos(a), act], dim=-1)
+    return torch.cat([obs, *_sin_cos(obs, spec, angles), act], dim=-1)
 
 
 def input_selection(obs_dim: int, act_dim: int, spec: ModelSpec) -> torch.Tensor:
