@@ -28,8 +28,13 @@ def main() -> None:
     if a.envs:
         from domino.bench.budget import env_budget
         from domino.envs import env_info
+        from domino.envs.registry import UnknownEnvError
 
-        envs = {env_info(e).id: env_budget(env_info(e).id, a.quick) for e in a.envs}
+        try:
+            ids = [env_info(e).id for e in a.envs]
+        except UnknownEnvError as exc:  # one line naming the valid ids, exit 2
+            p.error(exc.args[0])
+        envs = {i: env_budget(i, a.quick) for i in ids}
     result = run(quick=a.quick, envs=envs, run_dir=a.run, random_episodes=a.random_episodes, threads=a.threads,
                  seed=a.seed, out=a.out)
     print(format_table(result))
