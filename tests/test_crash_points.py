@@ -22,9 +22,9 @@ from typer.testing import CliRunner
 from domino import config as C
 from domino.cli import app
 from domino.data import TrajectoryStore
-from domino.training.loop import CRASH_AT, CRASH_BOUNDARIES, read_metrics, train
+from domino.training.loop import TIMING_KEYS, CRASH_AT, CRASH_BOUNDARIES, read_metrics, train
 
-TIMING = {"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "plan_s", "eval_plan_ms_per_step"}
+TIMING = TIMING_KEYS
 ITERATIONS, EPISODES = 3, 2  # smoke: 2 episodes per iteration
 SETS = [f"iterations={ITERATIONS}", "collect.episode_length=12", "eval.episode_length=8"]
 ARGS = ["train", "--env", "pendulum-m-l", "--method", "domino", "--preset", "smoke", "--no-progress"]

@@ -9,9 +9,9 @@ import yaml
 
 from domino import config as C
 from domino.data import TrajectoryStore
-from domino.training.loop import RunDirError, evaluate_run, read_metrics, train
+from domino.training.loop import TIMING_KEYS, RunDirError, evaluate_run, read_metrics, train
 
-TIMING = {"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "plan_s", "eval_plan_ms_per_step"}
+TIMING = TIMING_KEYS
 REQUIRED = {"iteration", "env_steps", "wall_s", "train_return", "test_return", "test_return_by_setting",
             "pred_error_test", "loss_pred", "collect_s", "train_s", "plan_ms_per_step"}
 

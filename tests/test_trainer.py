@@ -480,7 +480,7 @@ def test_early_stopping_stops_and_restores_the_best_weights() -> None:
         assert n == len(hist) < epochs and all(h["epochs_run"] == n and h["best_epoch"] == best for h in hist)
         scores = [h["holdout_nll"] for h in hist]
         assert n - best == 3  # stopped after `patience` epochs without improvement
-        after = tr._holdout_nll(held, warmup)
+        after = tr.heldout_nll(held, warmup)
         assert after == hist[-1]["holdout_nll_best"]
         want = [before, *snaps][best]  # best_epoch 0 = the weights this call started from
         assert all(torch.equal(v, want[k]) for k, v in tr.world_model.state_dict().items())

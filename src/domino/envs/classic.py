@@ -234,6 +234,7 @@ registry.add(
         max_episode_steps=500,
         reward_fn=cartpole_swingup_reward,
         termination_fn=cartpole_swingup_termination,
+        reward_dims=(2,),
     )
 )
 registry.add(
@@ -242,5 +243,6 @@ registry.add(
         entry_point="domino.envs.classic:PendulumEnv",
         max_episode_steps=200,
         reward_fn=pendulum_reward,
+        reward_dims=(0, 1, 2),
     )
 )

@@ -343,11 +343,11 @@ def crippled_half_cheetah_reward(obs: torch.Tensor, act: torch.Tensor, next_obs:
 _M = "domino.envs.locomotion:"
 _CHEETAH_SPEC = ModelSpec(absolute_target_dims=(0,), angle_dims=(2,), dropped_input_dims=(0,))
 for _info in (
-    EnvInfo("domino/HalfCheetah-m-d-v0", _M + "HalfCheetahEnv", 1000, half_cheetah_reward, None, _CHEETAH_SPEC),
-    EnvInfo("domino/Ant-m-d-v0", _M + "AntEnv", 1000, ant_reward, None, ModelSpec(absolute_target_dims=(0,))),
-    EnvInfo("domino/Hopper-m-d-v0", _M + "HopperEnv", 500, hopper_reward, None, ModelSpec()),
-    EnvInfo("domino/SlimHumanoid-m-d-v0", _M + "SlimHumanoidEnv", 1000, slim_humanoid_reward, None, ModelSpec()),
-    EnvInfo("domino/CrippledAnt-m-d-v0", _M + "CrippledAntEnv", 1000, crippled_ant_reward, None, ModelSpec()),
+    EnvInfo("domino/HalfCheetah-m-d-v0", _M + "HalfCheetahEnv", 1000, half_cheetah_reward, None, _CHEETAH_SPEC, reward_dims=(0,)),
+    EnvInfo("domino/Ant-m-d-v0", _M + "AntEnv", 1000, ant_reward, None, ModelSpec(absolute_target_dims=(0,)), reward_dims=(0,)),
+    EnvInfo("domino/Hopper-m-d-v0", _M + "HopperEnv", 500, hopper_reward, None, ModelSpec(), reward_dims=(5,)),
+    EnvInfo("domino/SlimHumanoid-m-d-v0", _M + "SlimHumanoidEnv", 1000, slim_humanoid_reward, None, ModelSpec(), reward_dims=(0, 22)),
+    EnvInfo("domino/CrippledAnt-m-d-v0", _M + "CrippledAntEnv", 1000, crippled_ant_reward, None, ModelSpec(), reward_dims=(38,)),
     EnvInfo(
         "domino/CrippledHalfCheetah-m-d-v0",
         _M + "CrippledHalfCheetahEnv",
@@ -355,6 +355,7 @@ for _info in (
         crippled_half_cheetah_reward,
         None,
         ModelSpec(absolute_target_dims=(0, 18), angle_dims=(2,), dropped_input_dims=(0, 18)),
+        reward_dims=(0, 18),
     ),
 ):
     add(_info)

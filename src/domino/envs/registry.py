@@ -40,6 +40,7 @@ class EnvInfo:
     termination_fn: TerminationFn | None = None
     model_spec: ModelSpec = field(default_factory=ModelSpec)
     kwargs: dict = field(default_factory=dict)
+    reward_dims: tuple[int, ...] = ()  # the observation dims the reward reads (the instruments' k-step error)
 
     @property
     def alias(self) -> str:

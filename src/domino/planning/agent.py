@@ -302,10 +302,21 @@ class MPCAgent:
 
     def imagined_returns(self, obs: np.ndarray, actions: torch.Tensor) -> torch.Tensor:
         """Planning scores [B, P] of candidate sequences [B, P, T, A] from obs [B, o] (current contexts/heads)."""
+        return self._score(obs, actions, None)
+
+    def imagine(self, obs: np.ndarray, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(planning scores [B, P], imagined states [B, P, T, o]) of candidate sequences [B, P, T, A] from obs
+        [B, o] with the current contexts and heads, through the planner's own rollout; a state is the mean
+        over the members and particles of that candidate's imagined rollouts."""
+        states: list[torch.Tensor] = []
+        scores = self._score(obs, actions, states)
+        return scores, torch.stack(states, dim=2)
+
+    def _score(self, obs: np.ndarray, actions: torch.Tensor, states: list | None) -> torch.Tensor:
         with torch.inference_mode(), matmul_precision(self.precision):
             s = self._as_tensor(obs, None, "obs")
             self._ensure(s.shape[1])
-            return self._objective(s, self._encode(), self._select_heads())(actions.to(self.device))
+            return self._objective(s, self._encode(), self._select_heads(), states)(actions.to(self.device))
 
     # -- internals ---------------------------------------------------------------------------
     def _encode(self) -> torch.Tensor:
@@ -394,8 +405,9 @@ class MPCAgent:
             return self._step_fn(*args)
 
     def _objective(
-        self, obs: torch.Tensor, ctx: torch.Tensor, head: torch.Tensor | None
+        self, obs: torch.Tensor, ctx: torch.Tensor, head: torch.Tensor | None, states: list | None = None
     ) -> Callable[[torch.Tensor], torch.Tensor]:
+        """Scores [B, P] of candidates [B, P, T, A]; ``states`` (``imagine``) receives each step's [B, P, o] mean state."""
         # rollouts per candidate: ts_inf E members × particles/E; mean E members × 1; average 1 (all members averaged)
         ens = int(self.model.ensemble_size)
         e = 1 if self.propagation == "average" else ens
@@ -420,6 +432,8 @@ class MPCAgent:
                     ret = ret + torch.where(alive, rew, zero)
                     alive = alive & ~done
                 s = s_next
+                if states is not None:
+                    states.append(s.view(e, b, p, pe, -1).mean(dim=(0, 3)))
             return ret.view(e, b, p, pe).mean(dim=(0, 3))  # [B, P]
 
         return objective

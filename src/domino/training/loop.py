@@ -20,6 +20,7 @@ from domino.data import Episode, TrajectoryStore
 from domino.envs import env_info, get_model_spec, get_reward_fn, get_termination_fn
 from domino.envs.confounders import draw
 from domino.envs.registry import env_class
+from domino.training import instruments
 from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout, setting_key
 from domino.utils import append_jsonl, atomic_torch_save, atomic_write_text, seed_everything
 
@@ -248,6 +249,11 @@ def prepare_run_dir(cfg: C.RunConfig, run_dir: Path) -> None:
 # ----------------------------------------------------------------------------------------------
 # Algorithm 1
 # ----------------------------------------------------------------------------------------------
+# the metrics keys that are wall-clock measurements (they differ between otherwise identical runs)
+TIMING_KEYS = frozenset({"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "plan_s",
+                         "eval_plan_ms_per_step", "instrument_s"})
+
+
 def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Callable[[str], None] = print) -> list[dict]:
     """Run (or resume) Algorithm 1 in ``run_dir``; returns every metrics record of the run."""
     if C.is_baseline(cfg.method):
@@ -317,17 +323,28 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
             _crash_point("buffer", it)
             collect_s = time.perf_counter() - t_it
             env_steps += stats.steps
+            # -- instruments of the model that planned this data, before it trains on it
+            t0 = time.perf_counter()
+            diagnostics = {} if random_actions else _fresh_data_instruments(cfg, trainer, new_eps, it, collect_len)
+            instrument_s = time.perf_counter() - t0
             # -- train encoder + model
             t0 = time.perf_counter()
             epochs = trainer.config.epochs
             bar.phase(it, "train", epochs)
+            steps_before = trainer.steps_done
             losses = trainer.train(store, progress=lambda e, l: bar.advance(1, **_short(l)))
             train_s = time.perf_counter() - t0
+            diagnostics.update(_training_instruments(losses, trainer.steps_done - steps_before))
             # -- evaluate on unseen confounders (test split) and on the train split
             t0 = time.perf_counter()
             bar.phase(it, "evaluate", eval_steps(cfg, len(test_settings)))
             evaluated = evaluate_protocol(cfg, trainer, it, test_settings, envs_cache, bar.advance)
             eval_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            test_check = _plan_check(cfg, trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
+                                     C.episode_length(cfg.eval.episode_length, cfg.env))
+            diagnostics.update({f"test_{k}": v for k, v in test_check.items()})
+            diagnostics["instrument_s"] = round(instrument_s + time.perf_counter() - t0, 3)
             collect_return = float(np.mean([ep.rew.sum() for ep in new_eps]))
             record: dict[str, Any] = {
                 "iteration": it,
@@ -342,6 +359,7 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
                 "plan_ms_per_step": None if random_actions else round(stats.plan_ms_per_step, 3),
                 "plan_s": round(stats.act_seconds, 3),  # time inside the agent while collecting
                 **{k: v for k, v in losses[-1].items()},
+                **diagnostics,
             }
             atomic_torch_save({"iteration": it, "trainer": trainer.state_dict(), "num_episodes": len(store),
                                "record": record, "config": C.to_dict(cfg)}, run_dir / CHECKPOINT)
@@ -372,6 +390,31 @@ def _crash_point(boundary: str, it: int, before: Callable[[], None] | None = Non
         if before is not None:
             before()
         os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _plan_check(cfg: C.RunConfig, trainer, episodes: list[Episode], seed: int, time_limit: int) -> dict[str, Any]:
+    """``instruments.plan_check`` of the loop's MPC agent on the trainer's model (a fresh agent seeded ``seed``)."""
+    agent = make_agent(cfg, trainer, len(episodes), seed)
+    return instruments.plan_check(agent, episodes, time_limit, env_info(cfg.env).reward_dims)
+
+
+def _fresh_data_instruments(cfg: C.RunConfig, trainer, episodes: list[Episode], it: int,
+                            time_limit: int) -> dict[str, Any]:
+    """The model that planned ``episodes`` (not trained on them yet) scored on them: imagined vs real return and
+    k-step errors of its plans (``plan_*``, ``kstep_*``), one-step NLL and MSE (``fresh_nll``, ``fresh_one_step_mse``)."""
+    fresh = _store_of(episodes)
+    return {**_plan_check(cfg, trainer, episodes, _seed(cfg.seed, it, 6), time_limit),
+            "fresh_nll": trainer.heldout_nll(fresh), "fresh_one_step_mse": trainer.one_step_error(fresh)}
+
+
+def _training_instruments(losses: list[dict[str, float]], grad_steps: int) -> dict[str, Any]:
+    """Is the model converged when it plans: gradient steps and epochs of this iteration, loss_pred per epoch
+    (and the held-out NLL per epoch under early stopping)."""
+    out: dict[str, Any] = {"grad_steps": grad_steps, "epochs_run": len(losses),
+                           "loss_pred_by_epoch": [round(float(l["loss_pred"]), 5) for l in losses]}
+    if losses and "holdout_nll" in losses[0]:
+        out["holdout_nll_by_epoch"] = [round(float(l["holdout_nll"]), 5) for l in losses]
+    return out
 
 
 def _store_of(episodes: list[Episode]) -> TrajectoryStore:

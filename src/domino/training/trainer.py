@@ -175,7 +175,7 @@ class Trainer:
         """Fit normalisers on ``store`` and train encoder + model; returns the per-epoch mean of every loss term.
 
         ``model.holdout_fraction > 0``: early stopping on held-out episodes (``_holdout_split``); ``epochs`` is
-        then the maximum, every epoch's entry has ``holdout_nll`` (``_holdout_nll`` after that epoch) and every
+        then the maximum, every epoch's entry has ``holdout_nll`` (``heldout_nll`` after that epoch) and every
         entry gets ``epochs_run``, ``best_epoch`` (0 = the weights before this call) and ``holdout_nll_best``;
         the best weights are restored. ``model.positive`` other than "any" adds ``positive_same_episode`` and
         ``positive_fallback`` (fractions of the epoch's positives) to each entry.
@@ -201,7 +201,7 @@ class Trainer:
         per_member = cfg.head_assignment == "batch_per_member" and cfg.num_heads > 1 and not warmup
         history: list[dict[str, float]] = []
         if holdout is not None:  # mbrl-lib: the score before training is the first "best"
-            best_nll, best_state, best_epoch, since_best = self._holdout_nll(holdout, warmup), self._weights(), 0, 0
+            best_nll, best_state, best_epoch, since_best = self.heldout_nll(holdout, warmup), self._weights(), 0, 0
         wm.train()
         for _ in range(epochs):
             head_of_window = None
@@ -239,7 +239,7 @@ class Trainer:
                 means["positive_fallback"] = (st["fallback"] - stats_before["fallback"]) / n
             stop = False
             if holdout is not None:
-                nll = self._holdout_nll(holdout, warmup)
+                nll = self.heldout_nll(holdout, warmup)
                 means["holdout_nll"] = nll
                 if _improved(best_nll, nll, cfg.improvement_threshold):
                     best_nll, best_state, best_epoch, since_best = nll, self._weights(), len(history) + 1, 0
@@ -284,7 +284,7 @@ class Trainer:
                 TrajectoryStore([eps[i] for i in np.flatnonzero(held)]))
 
     @torch.no_grad()
-    def _holdout_nll(self, store: TrajectoryStore, warmup: bool) -> float:
+    def heldout_nll(self, store: TrajectoryStore, warmup: bool = False) -> float:
         """Mean one-step normalised Gaussian NLL on ``store`` (mean over members; heads: the mean over heads in
         the warm-up call, else each 10-step segment's lowest-NLL head, the T-MCL choice). Model in eval mode."""
         wm = self.world_model
