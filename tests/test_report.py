@@ -475,3 +475,56 @@ def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
     cost = run_cost(read_metrics(run), cfg)
     assert cost["planning"] == pytest.approx(1000 * 7.5 / steps)
     assert cost["env_and_rest"] == pytest.approx(1000 * (12.0 - 7.5) / steps)
+
+
+# ----------------------------------------------------------------------------------------------
+# the peer row (benchmarks/peer_pets.py: kind peer) and the instruments table
+# ----------------------------------------------------------------------------------------------
+def write_peer_run(root: Path, seed: int, by_setting: list[dict], train: list[float]) -> Path:
+    """A peer run directory as benchmarks/peer_pets.py writes it: kind peer, its own planner, our eval protocol."""
+    run = root / "pendulum-m-l" / f"pets-mbrl-s{seed}"
+    run.mkdir(parents=True)
+    demo = C.to_dict(C.build_config(ENV, "vanilla", "demo", seed))
+    cfg = {"kind": "peer", "library": "mbrl", "version": "0.2.0", "env": ENV, "method": "pets-mbrl", "seed": seed,
+           "iterations": len(by_setting), "collect": {"episodes": 4, "episode_length": 200},
+           "planner": {"kind": "cem", "population": 350, "horizon": 30, "iterations": 5, "elites": 35, "particles": 20},
+           "model": {"ensemble_size": 7, "hidden_size": 200}, "eval": demo["eval"]}
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    lines = [json.dumps({"iteration": it, "env_steps": 800 * (it + 1), "episodes": 4 * (it + 1), "wall_s": 10.0 * (it + 1),
+                         "collect_return": -1000.0, "train_return": tr, "test_return": float(np.mean(list(bs.values()))),
+                         "test_return_by_setting": bs, "collect_s": 4.0, "train_s": 1.0, "eval_s": 5.0,
+                         "plan_ms_per_step": 5.0}) for it, (bs, tr) in enumerate(zip(by_setting, train))]
+    (run / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    return run
+
+
+def test_peer_rows_are_normalised_by_the_oracle_and_random_rows_of_their_protocol(root: Path) -> None:
+    """The peer's planner budget differs from every group's, yet it joins the demo group (same eval protocol) and
+    is normalised by its rows: S1 (-610 + 1110) / 1000 = 0.5, S2 (-300 + 1300) / 1000 = 1.0 -> mean 0.75."""
+    write_peer_run(root, 0, [{S1: -1700.0, S2: -1700.0}, {S1: -610.0, S2: -300.0}], [-1500.0, -710.0])
+    groups = normalised_scores(root, reps=200)[ENV]
+    (group,) = [g for g in groups if "pets-mbrl" in g["methods"]]
+    assert group["normalised"]
+    entry = group["methods"]["pets-mbrl"]
+    assert entry["test_norm_mean"][0] == pytest.approx(0.75)
+    assert any("peer library" in n and "mbrl 0.2.0" in n for n in group["notes"])
+    text = report(root, root / "out", reps=200)
+    assert "| pets-mbrl |" in text
+    assert "pets-mbrl − vanilla" not in text  # vanilla is at another budget: no pair
+
+
+def test_instrument_table_shows_the_last_iteration_means(tmp_path: Path) -> None:
+    run_a = write_run(tmp_path, "vanilla", 0, [{S1: -900.0, S2: -900.0}], [-800.0])
+    run_b = write_run(tmp_path, "vanilla", 1, [{S1: -900.0, S2: -900.0}], [-800.0])
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1110.0, S2: -1300.0}], [-1210.0])
+    for run, (imagined, real, k1) in ((run_a, (10.0, 4.0, 0.1)), (run_b, (20.0, 6.0, 0.3))):
+        rec = json.loads((run / "metrics.jsonl").read_text())
+        rec.update(plan_imagined_return=imagined, plan_real_return=real, test_plan_imagined_return=imagined / 2,
+                   test_plan_real_return=real / 2, kstep_mse_reward_dims={"1": k1, "15": 10 * k1}, fresh_nll=-1.5,
+                   grad_steps=400, epochs_run=50)
+        (run / "metrics.jsonl").write_text(json.dumps(rec) + "\n")
+    text = report(tmp_path, tmp_path / "out", reps=200)
+    (row,) = [line for line in text.splitlines() if line.startswith("| vanilla | 2 | 15 |")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[3:] == ["15.00", "5.00", "7.50", "2.50", "0.2", "2", "-1.5", "400", "50"]

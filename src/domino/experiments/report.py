@@ -61,6 +61,16 @@ class Run:
         """A ``domino train-ppo`` run (model-free: no planner budget)."""
         return self.config.get("kind") == "ppo"
 
+    @property
+    def is_peer(self) -> bool:
+        """A peer library's run (``benchmarks/peer_pets.py``: mbrl-lib's PETS, its own model and planner)."""
+        return self.config.get("kind") == "peer"
+
+    @property
+    def by_protocol(self) -> bool:
+        """A row normalised by any oracle/random rows of its evaluation protocol, not of its planner budget."""
+        return self.is_ppo or self.is_peer
+
 
 ICEM_ONLY = ("noise_beta", "population_decay", "keep_elites")  # planner values that only iCEM reads
 
@@ -374,7 +384,7 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
     groups: dict[tuple[str, tuple], list[Run]] = defaultdict(list)
     ppo_runs: dict[tuple[str, tuple], list[Run]] = defaultdict(list)  # (env, evaluation protocol): PPO runs
     for r in runs:
-        if r.is_ppo:
+        if r.by_protocol:
             ppo_runs[(r.env, eval_protocol(r.budget))].append(r)
         else:
             groups[(r.env, r.budget)].append(r)
@@ -417,7 +427,7 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
             if members:
                 presets = [r.preset for rs in learned.values() for r in rs]
             else:  # PPO rows only: a model-based preset (that of this env's model-based runs, if any)
-                presets = [r.preset for r in runs if r.env == env and not r.is_ppo]
+                presets = [r.preset for r in runs if r.env == env and not r.by_protocol]
                 presets = presets or [p if p in C.list_presets() else "fast" for rs in learned.values() for p in [rs[0].preset]]
             preset = max(sorted(set(presets)), key=presets.count)
             cmds = " and ".join(f"`{_baseline_command(a, env, preset, budget, out_root or None)}`" for a in missing)
@@ -430,13 +440,21 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
         elif ppo_here:
             d = dict(protocol)
             n = normalising[(env, protocol)]
-            group["notes"].append(
-                f"{', '.join(method_label(m) for m in ppo_here)}: model-free PPO (no planner), normalised by this table's "
-                f"oracle/random rows (same env and evaluation protocol: {d.get('eval.settings')} settings, "
-                f"{d.get('eval.episode_length')}-step episodes)"
-                + (f"; they appear in each of the {n} tables of this env with that protocol, normalised by its own rows"
-                   if n > 1 else "")
-                + ". Their iteration is an evaluation (every `eval.every_steps` env steps), not a model-based iteration.")
+            peers = {m: rs for m, rs in ppo_here.items() if rs[0].is_peer}
+            for m, rs in peers.items():
+                group["notes"].append(
+                    f"{method_label(m)}: the peer library's agent ({rs[0].config.get('library')} "
+                    f"{rs[0].config.get('version')}: its own model, trainer and planner, {budget_text(rs[0].budget)}), "
+                    f"normalised by this table's oracle/random rows (same env and evaluation protocol).")
+            ppo_only = [m for m in ppo_here if m not in peers]
+            if ppo_only:
+                group["notes"].append(
+                    f"{', '.join(method_label(m) for m in ppo_only)}: model-free PPO (no planner), normalised by this table's "
+                    f"oracle/random rows (same env and evaluation protocol: {d.get('eval.settings')} settings, "
+                    f"{d.get('eval.episode_length')}-step episodes)"
+                    + (f"; they appear in each of the {n} tables of this env with that protocol, normalised by its own rows"
+                       if n > 1 else "")
+                    + ". Their iteration is an evaluation (every `eval.every_steps` env steps), not a model-based iteration.")
         for m, e in group["methods"].items():
             if e["dropped_settings"]:
                 group["notes"].append(f"{e['label']}: settings not normalised (missing from a baseline, or oracle = "
@@ -735,7 +753,7 @@ def run_cost(records: list[dict], cfg: Mapping[str, Any]) -> dict[str, float] | 
     length = collect_cfg["episode_length"]
     if not isinstance(length, (int, float)):  # "reference": the env's release length, as collected
         length = records[0]["env_steps"] / max(collect_cfg["episodes"], 1)
-    batches = collect_cfg["episodes"] / collect_cfg["num_envs"]  # rollout batches per iteration
+    batches = collect_cfg["episodes"] / collect_cfg.get("num_envs", 1)  # rollout batches per iteration (peer: 1 env)
     collect = sum(_num(r.get("collect_s")) for r in records)
     planning = sum(_num(r["plan_s"]) if "plan_s" in r else
                    _num(r["plan_ms_per_step"]) / 1000 * length * batches if r.get("plan_ms_per_step") else 0.0
@@ -767,6 +785,52 @@ def _cost_table(group: Mapping[str, Any]) -> list[str]:
             "|---|---:|---:|---:|---:|---:|---:|---:|", *lines]
 
 
+def _last_values(dirs: list[Path], key: str, sub: str | None = None) -> list[float]:
+    """``key`` (``record[key][sub]`` for a mapping) of every run's last metrics line that has it."""
+    out = []
+    for d in dirs:
+        records = read_metrics(d)
+        v = records[-1].get(key) if records else None
+        if isinstance(v, Mapping):
+            v = v.get(sub) if sub is not None else None
+        if isinstance(v, (int, float)) and np.isfinite(v):
+            out.append(float(v))
+    return out
+
+
+def _instrument_table(group: Mapping[str, Any]) -> list[str]:
+    """Per model-based row, the loop's instruments at the last iteration (mean over the seeds that have them):
+    the planning model's imagined H-step return of the executed actions beside the real one on the data it
+    collected and on the test episodes, the k-step error on the reward's dims, the fresh-data NLL before
+    training, gradient steps and epochs of the last model update (``domino.training.instruments``)."""
+    lines = []
+    for e in group["methods"].values():
+        if e["ppo"]:
+            continue
+        dirs = [Path(p) for p in e["runs"]]
+        h = (_config_value(dirs[0], "planner") or {}).get("horizon")
+        cells = [_last_values(dirs, "plan_imagined_return"), _last_values(dirs, "plan_real_return"),
+                 _last_values(dirs, "test_plan_imagined_return"), _last_values(dirs, "test_plan_real_return"),
+                 _last_values(dirs, "kstep_mse_reward_dims", "1"), _last_values(dirs, "kstep_mse_reward_dims", str(h)),
+                 _last_values(dirs, "fresh_nll"), _last_values(dirs, "grad_steps"), _last_values(dirs, "epochs_run")]
+        if not any(cells[:7]):
+            continue
+        fmt = lambda v, d: f"{np.mean(v):.{d}f}" if v else "–"  # noqa: E731
+        lines.append(f"| {e['label']} | {len(dirs)} | {h} | " + " | ".join(
+            [fmt(c, 2) for c in cells[:4]] + [f"{np.mean(c):.3g}" if c else "–" for c in cells[4:7]]
+            + [fmt(c, 0) for c in cells[7:]]) + " |")
+    if not lines:
+        return []
+    return ["\nInstruments at the last iteration (mean over seeds): the planning model's imagined return of the executed "
+            "actions over the planning horizon H beside the real return of the same steps (collected data: the model "
+            "that planned it; test: after training), the k-step MSE on the reward's observation dims along the "
+            "collected trajectories, the one-step NLL of the new data before training on it, and the last model "
+            "update's gradient steps and epochs:\n",
+            "| method | seeds | H | imagined (collect) | real (collect) | imagined (test) | real (test) | MSE k=1 "
+            "(reward dims) | MSE k=H (reward dims) | fresh NLL | grad steps | epochs |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines]
+
+
 def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> str:
     """``results.md`` and one learning-curve PNG per env (and planner budget), written to ``out`` (default:
     ``root``); returns the markdown. Per env and budget: the normalised-score summary (oracle and random rows on
@@ -787,6 +851,7 @@ def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> s
                 continue
             md += _iteration_table(group)
             md += _paired_table(group)
+            md += _instrument_table(group)
             md += _cost_table(group)
             suffix = "" if len(plotted) <= 1 else f"_budget{i + 1}"
             methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if not e["ppo"]}
