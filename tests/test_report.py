@@ -528,3 +528,17 @@ def test_instrument_table_shows_the_last_iteration_means(tmp_path: Path) -> None
     (row,) = [line for line in text.splitlines() if line.startswith("| vanilla | 2 | 15 |")]
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[3:] == ["15.00", "5.00", "7.50", "2.50", "0.2", "2", "-1.5", "400", "50"]
+
+
+def test_learning_vs_budget_table_normalises_every_iteration(root: Path) -> None:
+    """domino's seeds at iteration 0 all score (-1700 + 1110) / 1000 = -0.59 on S1 and (-1700 + 1300) / 1000 = -0.4 on
+    S2 (IQM: scipy's 25 % trim of the 6 scores keeps -0.59, -0.59, -0.4, -0.4: -0.495) and (-1500 + 1210) / 1000 =
+    -0.29 on the train split (means); at iteration 1 the hand-checked fixture's train mean (0.5 + 0.75 + 0) / 3."""
+    text = report(root, root / "out", reps=200)
+    (row,) = [line for line in text.splitlines() if line.startswith("| domino | 3 |") and " / " in line]
+    cells = [c.strip() for c in row.strip("|").split("|")][2:]
+    assert cells[1].startswith("0.42 / ")
+    train0, test0 = (float(v) for v in cells[0].split(" / "))
+    assert train0 == pytest.approx(-0.29) and test0 == pytest.approx(-0.495, abs=0.006)
+    assert float(trim_mean([-0.59] * 3 + [-0.4] * 3, 0.25)) == pytest.approx(-0.495)
+    assert "| method | seeds | 100 | 200 |" in text

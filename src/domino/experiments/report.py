@@ -16,8 +16,9 @@ returns, and the ``domino baseline`` commands that would write the missing rows)
 
 from __future__ import annotations
 
+
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
@@ -798,6 +799,38 @@ def _last_values(dirs: list[Path], key: str, sub: str | None = None) -> list[flo
     return out
 
 
+def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
+    """Learning vs budget: per model-based row, the train-split normalised mean and the test-split normalised IQM
+    (mean over seeds, point estimates) after each iteration, columns labelled by the env steps collected."""
+    if not group["normalised"]:
+        return []
+    oracle, random = group["baselines"]["oracle"], group["baselines"]["random"]
+    lines, steps = [], None
+    for e in group["methods"].values():
+        if e["ppo"]:
+            continue
+        runs = load_runs(e["runs"])
+        n_it = min(len(r.records) for r in runs)
+        cells = []
+        for i in range(n_it):
+            cut = [replace(r, records=r.records[: i + 1]) for r in runs]
+            entry = _method_entry(cut, oracle, random, reps=1, seed=0)
+            train = "–" if entry["train_norm_mean"] is None else f"{entry['train_norm_mean'][0]:.2f}"
+            test = "–" if entry["test_iqm"] is None else f"{entry['test_iqm'][0]:.2f}"
+            cells.append(f"{train} / {test}")
+        row_steps = [int(_num(r.get("env_steps"))) for r in runs[0].records[:n_it]]
+        steps = row_steps if steps is None or len(row_steps) > len(steps) else steps
+        lines.append((e["label"], len(runs), cells))
+    if not lines:
+        return []
+    width = max(len(c) for _, _, c in lines)
+    head = ["\nLearning vs budget: train-split normalised mean / test-split normalised IQM (point estimates over "
+            "seeds) after each iteration, by env steps collected:\n",
+            "| method | seeds | " + " | ".join(f"{s:,}" for s in steps[:width]) + " |",
+            "|---|---:|" + "---:|" * width]
+    return head + [f"| {label} | {n} | " + " | ".join(c + [""] * (width - len(c))) + " |" for label, n, c in lines]
+
+
 def _instrument_table(group: Mapping[str, Any]) -> list[str]:
     """Per model-based row, the loop's instruments at the last iteration (mean over the seeds that have them):
     the planning model's imagined H-step return of the executed actions beside the real one on the data it
@@ -851,6 +884,7 @@ def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> s
                 continue
             md += _iteration_table(group)
             md += _paired_table(group)
+            md += _normalised_curve_table(group)
             md += _instrument_table(group)
             md += _cost_table(group)
             suffix = "" if len(plotted) <= 1 else f"_budget{i + 1}"
