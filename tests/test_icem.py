@@ -12,7 +12,7 @@ import torch
 import domino.envs  # noqa: F401  (registers domino/*-v0)
 from domino import config as C
 from domino.planning import CEMConfig, MPCAgent, cem_plan
-from domino.planning.cem import evaluations_per_step, plan, reset_state, shift_state
+from domino.planning.search import evaluations_per_step, plan, reset_state, shift_state
 from domino.planning.icem import EliteState, coloured_noise, icem_populations, kept_count
 
 PENDULUM = "domino/Pendulum-m-l-v0"
@@ -427,7 +427,7 @@ def test_planning_bench_times_the_fast_planners():
 
 def test_sequences_per_iteration_sum_to_the_evaluations_per_step():
     from domino.planning import CEMConfig
-    from domino.planning.cem import evaluations_per_step, sequences_per_iteration
+    from domino.planning.search import evaluations_per_step, sequences_per_iteration
 
     icem = CEMConfig(kind="icem", population=64, horizon=15, iterations=3, elites=8, noise_beta=0.25)
     # N_i = floor(64 / 1.25^i) = 64, 51, 40 (floor 2K = 16); the first iteration also re-scores floor(0.3 * 8) = 2 kept

@@ -434,9 +434,9 @@ def test_bf16_autocast_scores_close_to_fp32():
 
 
 def test_agent_warm_starts_from_shifted_plan(monkeypatch):
-    import domino.planning.agent as agent_mod
+    import domino.planning.search as search_mod
 
-    seen, real = [], agent_mod.cem_plan
+    seen, real = [], search_mod.cem_plan
 
     def spy(objective, init_mean, config, generator=None, lower=-1.0, upper=1.0):
         seen.append(init_mean.clone())
@@ -444,7 +444,7 @@ def test_agent_warm_starts_from_shifted_plan(monkeypatch):
         seen.append(out.clone())
         return out
 
-    monkeypatch.setattr(agent_mod, "cem_plan", spy)
+    monkeypatch.setattr(search_mod, "cem_plan", spy)  # the CEM search every agent's planning call runs
     model = LinearHeads(gains=[1.0], offsets=[0.0], context_size=0)
     cfg = CEMConfig(population=20, horizon=4, iterations=2, elites=4)
     agent = MPCAgent(model, lambda s, a, s2: s2[..., 0], None, cfg, num_envs=2, act_dim=1, particles=1)

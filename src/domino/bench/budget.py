@@ -12,7 +12,7 @@ per env step. The uniform random agent plays ``random_episodes`` episodes per se
 
 * **Evaluations per env step** (per env) = candidate sequences scored per control step × horizon:
   CEM population × iterations; iCEM Σ_i N_i plus the M shifted elites re-scored at iteration 0
-  (``domino.planning.cem.evaluations_per_step``). A learned model multiplies this by its
+  (``domino.planning.search.evaluations_per_step``). A learned model multiplies this by its
   rollouts per candidate (``particles`` for TS-∞, E for ``mean`` / ``average`` propagation).
 * **Normalised score** = (R − R_rand) / (R_paper − R_rand) on the env's mean return over its
   settings, R_paper the paper's CEM (200 × 30 × 5, 50 elites: 30,000 evaluations per step) in the
@@ -37,7 +37,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from domino.planning.cem import CEMConfig, evaluations_per_step
+from domino.planning.cem import CEMConfig
+from domino.planning.search import evaluations_per_step
 
 OUT = "runs/bench/budget"  # the default output folder (``quick``: runs/bench/budget-quick)
 PAPER = {"kind": "cem", "population": 200, "horizon": 30, "iterations": 5, "elites": 50}

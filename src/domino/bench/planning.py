@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from domino.planning import CEMConfig, MPCAgent, matmul_precision, sample_candidates
-from domino.planning.cem import sequences_per_iteration
+from domino.planning.search import sequences_per_iteration
 
 ENV_ID = "domino/HalfCheetah-m-d-v0"
 

@@ -1,7 +1,8 @@
 """Batched CEM and the MPC agent (context from history, adaptive head selection, TS-∞ particles)."""
 
 from domino.planning.agent import MPCAgent, RandomAgent, matmul_precision
-from domino.planning.cem import CEMConfig, cem_plan, sample_candidates, shift_plan, truncated_standard_normal
+from domino.planning.cem import CEMConfig, cem_plan
+from domino.planning.optimizer import sample_candidates, shift_plan, truncated_standard_normal
 from domino.planning.model import History, PlanningModel, check_model
 
 __all__ = [

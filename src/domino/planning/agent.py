@@ -10,7 +10,7 @@ Per control step and per env (all B envs in one batch):
    in raw observation space per ensemble member and averaged over members. Before an episode has
    any transition there is nothing to score, so head 0 is used (documented choice; it keeps the
    head a single index per env, which is what ``predict`` takes);
-3. the planner (``cem.py``: CEM, or iCEM by ``kind``) scores each candidate by imagined rollouts,
+3. the planner (``search.py``: CEM or iCEM by ``kind``) scores each candidate by imagined rollouts,
    with one of three ``propagation`` modes; the score is the undiscounted sum of the known reward
    over the horizon, averaged over the rollouts; with a termination fn a rollout's rewards after
    its terminating step do not count (the terminating step's own reward does, as in the env); what
@@ -43,7 +43,9 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 import torch
 
-from domino.planning.cem import CEMConfig, PlanResult, cem_plan, execute_mode, plan, reset_state, shift_plan, shift_state
+from domino.planning.cem import CEMConfig
+from domino.planning.optimizer import PlanResult, shift_plan
+from domino.planning.search import index_mask, reset_state, search, shift_state
 from domino.planning.model import History, PlanningModel, check_model
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
@@ -88,39 +90,11 @@ def matmul_precision(precision: str) -> Iterator[None]:
                 setattr(getattr(getattr(torch.backends, backend), op), "fp32_precision", value)
 
 
-def search(objective: Callable[[torch.Tensor], torch.Tensor], init_mean: torch.Tensor, config: CEMConfig,
-           generator: torch.Generator | None, lower: float, upper: float, state=None) -> PlanResult:
-    """The planning call both agents make: the appendix's CEM executing its mean is :func:`cem_plan` itself
-    (unchanged); everything else (iCEM, ``execute: best``) is :func:`~domino.planning.cem.plan`."""
-    if getattr(config, "kind", "cem") == "cem" and execute_mode(config) == "mean":
-        mean = cem_plan(objective, init_mean, config, generator, lower, upper)
-        return PlanResult(mean, mean, torch.full(mean.shape[:1], float("nan")), mean, None, [],
-                          config.population * config.iterations)
-    return plan(objective, init_mean, config, generator, lower, upper, state)
-
-
 def _model_device(model: object) -> torch.device:
     if isinstance(model, torch.nn.Module):
         for p in model.parameters():
             return p.device
     return torch.device("cpu")
-
-
-def _index_mask(indices: Sequence[int] | np.ndarray | None, n: int) -> np.ndarray:
-    """Boolean mask [n] from None (all), a bool mask [n] or integer indices."""
-    if indices is None:
-        return np.ones(n, dtype=bool)
-    idx = np.asarray(indices)
-    if idx.dtype == bool:
-        if idx.shape != (n,):
-            raise ValueError(f"boolean indices must have shape ({n},), got {idx.shape}")
-        return idx
-    idx = idx.astype(np.int64).reshape(-1)
-    if idx.size and (idx.min() < -n or idx.max() >= n):
-        raise ValueError(f"env indices {idx.tolist()} out of range for {n} envs")
-    mask = np.zeros(n, dtype=bool)
-    mask[idx] = True
-    return mask
 
 
 class MPCAgent:
@@ -226,7 +200,7 @@ class MPCAgent:
             self._conf = None
             return
         v = torch.as_tensor(np.asarray(values, dtype=np.float32), device=self.device)
-        mask = _index_mask(indices, self.num_envs)  # validates the indices
+        mask = index_mask(indices, self.num_envs)  # validates the indices
         idx = np.flatnonzero(mask) if indices is None or np.asarray(indices).dtype == bool else np.asarray(indices)
         idx = idx.astype(np.int64).reshape(-1)  # row i of ``values`` -> env idx[i]
         if v.ndim != 2 or v.shape[0] != idx.size:
@@ -243,7 +217,7 @@ class MPCAgent:
     # -- API ---------------------------------------------------------------------------------
     def reset(self, indices: Sequence[int] | np.ndarray | None = None) -> None:
         """Forget the history, recent transitions and warm-start plan of these envs (None = all)."""
-        m = torch.as_tensor(_index_mask(indices, self.num_envs), device=self.device)
+        m = torch.as_tensor(index_mask(indices, self.num_envs), device=self.device)
         with torch.inference_mode():  # the buffers are inference tensors
             self._plan[m] = 0.5 * (self.low + self.high)
             self._planner_state = reset_state(self._planner_state, m)

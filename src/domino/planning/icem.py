@@ -1,6 +1,6 @@
 """iCEM (Pinneri et al., CoRL 2020, "Sample-efficient Cross-Entropy Method for Real-time Planning"), batched.
 
-The same search as ``cem.py`` (B envs at once, candidates [B, P, T, A], the same
+The same search as ``cem.py`` (over the shared core ``optimizer.py``) (B envs at once, candidates [B, P, T, A], the same
 ``objective(actions [B, P, T, A]) -> [B, P]``, the same smoothed refit of a diagonal Gaussian on the
 top ``elites``), with the paper's additions:
 
@@ -38,7 +38,7 @@ from typing import Any
 
 import torch
 
-from domino.planning.cem import Objective, PlanResult, _scores, execute_mode, refit, select_elites
+from domino.planning.optimizer import Objective, PlanResult, execute_mode, refit, scores, select_elites
 
 
 # -- coloured noise --------------------------------------------------------------------------------
@@ -170,7 +170,7 @@ def icem_search(
             fresh = (mean.unsqueeze(1) + var.sqrt().unsqueeze(1) * fresh).clamp(lower, upper)
             carried = torch.where(state.valid.to(dev)[:, None, None, None], carried, fresh)
             cand = torch.cat([cand, carried], dim=1)
-        returns = _scores(objective, cand, dt)  # [B, n (+ M)]
+        returns = scores(objective, cand, dt)  # [B, n (+ M)]
         scored += cand.shape[1]
         if kept_c is not None:  # last iteration's best elites, with their scores
             cand, returns = torch.cat([cand, kept_c], dim=1), torch.cat([returns, kept_r], dim=1)

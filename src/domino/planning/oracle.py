@@ -41,8 +41,9 @@ import torch
 
 from domino.envs import classic, locomotion
 from domino.envs.registry import ENVS, env_class, env_info, get_reward_fn
-from domino.planning.agent import _index_mask, search
-from domino.planning.cem import CEMConfig, PlanResult, reset_state, shift_plan, shift_state
+from domino.planning.cem import CEMConfig
+from domino.planning.optimizer import PlanResult, shift_plan
+from domino.planning.search import index_mask, reset_state, search, shift_state
 
 __all__ = ["NoTrueDynamicsError", "OracleAgent", "has_true_dynamics", "oracle_env_ids"]
 
@@ -190,7 +191,7 @@ class OracleAgent:
     # -- API ---------------------------------------------------------------------------------
     def reset(self, indices: Sequence[int] | np.ndarray | None = None) -> None:
         """Forget the warm-start plans (and iCEM's kept elites) of these envs (None = all)."""
-        m = torch.as_tensor(_index_mask(indices, self.num_envs))
+        m = torch.as_tensor(index_mask(indices, self.num_envs))
         with torch.inference_mode():
             self._plan[m] = 0.5 * (self.low + self.high)
             self._planner_state = reset_state(self._planner_state, m)
