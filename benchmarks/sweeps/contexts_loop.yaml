@@ -1,5 +1,5 @@
 # The contexts issue's loop tables: Pendulum-m-l and CartPoleSwingUp-f-l, the five methods + oracle and
-# random rows, 3 seeds, preset `learn` (see its description: `domino train --help` / the README's preset table).
+# random rows, 3 seeds, preset `learn` (see its description: `domino train --help` / docs/presets.md).
 #   domino sweep --config benchmarks/sweeps/contexts_loop.yaml     # runs/contexts/<env>/<method>-learn-s<seed>/
 #   domino report runs/contexts                                    # results.md + curves
 description: Contexts loop tables, preset learn, 3 seeds, Pendulum-m-l and CartPoleSwingUp-f-l

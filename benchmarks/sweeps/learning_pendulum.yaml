@@ -1,4 +1,4 @@
-# The README's learning experiment: Pendulum-m-l, DOMINO vs T-MCL vs vanilla, 3 seeds, preset `fast`,
+# The earlier learning experiment (docs/results/earlier-runs.md): Pendulum-m-l, DOMINO vs T-MCL vs vanilla, 3 seeds, preset `fast`,
 # with the oracle (CEM on the true dynamics at the same planner budget) and random reference rows.
 #   domino sweep --config benchmarks/sweeps/learning_pendulum.yaml          # runs/learning/pendulum-m-l/<method>-fast-s<seed>/
 #   domino report runs/learning                                             # results.md + curves

@@ -7,7 +7,7 @@
 # replaces `methods` and `variants` alike; `set` and `--set` apply to every trial, and a variant's own `set`
 # wins over both (N stays what the variant says).
 #
-# preset fast on CrippledAnt is ~hours per trial on a 2-core CPU. The tiny budget the README reports
+# preset fast on CrippledAnt is ~hours per trial on a 2-core CPU. The tiny budget docs/instruments.md mentions
 # (2-core CPU, ~10 min for the whole sweep; a smoke test of the pipeline, not a result):
 #   domino sweep --config benchmarks/sweeps/n_sensitivity.yaml --seeds 0-2 --out runs/n_sensitivity_tiny \
 #     --set iterations=3 --set collect.episodes=2 --set collect.num_envs=2 --set collect.episode_length=50 \
