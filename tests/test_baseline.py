@@ -11,7 +11,8 @@ from domino import config as C
 from domino.cli import app
 from domino.envs.classic import PENDULUM_MAX_TORQUE
 from domino.experiments.baseline import run_baseline
-from domino.training.loop import evaluate_run, read_metrics, train
+from domino.runs import read_metrics
+from domino.training.loop import evaluate_run, train
 
 runner = CliRunner()
 LEARNED_KEYS = {"iteration", "env_steps", "wall_s", "train_return", "train_return_by_setting", "test_return",

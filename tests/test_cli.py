@@ -126,7 +126,8 @@ def test_truncated_checkpoint_is_one_error_line_and_leaves_the_run_alone(finishe
 def test_nan_loss_is_one_error_line_then_a_clean_rerun(tmp_path, monkeypatch):
     import domino.training.trainer as trainer_mod
     from domino import config as C
-    from domino.training.loop import read_metrics, train
+    from domino.runs import read_metrics
+    from domino.training.loop import train
 
     real = trainer_mod.gaussian_nll
     monkeypatch.setattr(trainer_mod, "gaussian_nll", lambda *a, **k: real(*a, **k) * float("nan"))  # a NaN in L_pred
@@ -141,7 +142,7 @@ def test_nan_loss_is_one_error_line_then_a_clean_rerun(tmp_path, monkeypatch):
     ref = train(C.build_config("pendulum-m-l", "vanilla", "smoke", 0, C.parse_overrides(
         ["iterations=2", "collect.episode_length=10", "eval.episode_length=5"])), tmp_path / "ref", progress=False,
         log=lambda m: None)
-    timing = {"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "plan_s", "eval_plan_ms_per_step"}
+    from domino.training.loop import TIMING_KEYS as timing
     assert [{k: v for k, v in r.items() if k not in timing} for r in read_metrics(out)] == \
         [{k: v for k, v in r.items() if k not in timing} for r in json.loads(json.dumps(ref))]
 
@@ -156,7 +157,7 @@ def test_huge_learning_rate_gives_the_nan_error(tmp_path):
 
 
 def test_out_alone_resumes_extends_and_refuses_other_values(tmp_path, finished_run):
-    from domino.training.loop import read_metrics
+    from domino.runs import read_metrics
 
     out = finished_run  # 1 iteration, 10-step collection and 5-step evaluation episodes (not the preset's)
     res = run("train", "--out", str(out), "--no-progress")
@@ -186,7 +187,7 @@ def test_demo_smoke_through_the_cli(tmp_path):
     assert text.startswith("# pendulum-m-l: vanilla with oracle and random rows (preset smoke, seed 0)")
     for row in ("| oracle | 1 | – |", "| random | 1 | – |", "| vanilla | 1 | 1 |"):
         assert row in text and row in res.stdout
-    from domino.training.loop import read_metrics
+    from domino.runs import read_metrics
 
     assert [len(read_metrics(d / f"{m}-smoke-s0")) for m in ("vanilla", "oracle", "random")] == [2, 1, 1]
     assert _error_line(run("demo", "--preset", "smoke", "--methods", "nope", "--out", str(out))).startswith(
@@ -301,3 +302,131 @@ def test_progress_without_a_terminal_is_plain_lines_with_an_estimate(tmp_path):
     estimate = [line for line in lines if line.startswith("planning: ")]
     assert len(estimate) == 1 and "ms per env step -> about" in estimate[0] and "min of planning per iteration" in estimate[0]
     assert not any("━" in line for line in lines)  # no progress-bar glyphs in a log
+
+
+# ---- issue 22: every malformed invocation of every command is one error line, exit 2, nothing written -----------
+def _tree(root) -> dict:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+MALFORMED = [
+    (["train", "--env", "pendulum-m-l", "--method", "vanilla", "--set", "model.lr=abc"], "error: model.lr: expected a float, got 'abc'"),
+    (["train", "--env", "pendulum-m-l", "--method", "vanilla", "--set", "iterations=[1]"], "error: iterations: expected an integer, got [1]"),
+    (["train", "--env", "pendulum-m-l", "--method", "vanilla", "--seed", "-5"], "error: --seed must be in [0, 2147483647], got -5"),
+    (["train", "--env", "pendulum-m-l", "--method", "vanilla", "--out", ""], "error: --out is empty; give a directory"),
+    (["baseline", "--agent", "oracel", "--env", "pendulum-m-l"], "did you mean 'oracle'?"),
+    (["baseline", "--agent", "random", "--env", "nope"], "unknown env 'nope'"),
+    (["baseline", "--agent", "random", "--env", "pendulum-m-l", "--seed", str(2**33)], "--seed must be in"),
+    (["evaluate", "/nonexistent/run", "--episodes", "0"], "does not exist"),
+    (["report", "/nonexistent/root"], "report root '/nonexistent/root' does not exist"),
+    (["visualize", "/nonexistent/run"], "does not exist"),
+    (["theory", "--values", "a,b"], "malformed --values 'a,b'"),
+    (["theory", "--max-k", "1"], "--max-k must be >= 2, got 1"),
+    (["theory", "--out", ""], "error: --out is empty"),
+    (["modelbench", "--env", "pendulum-m-l", "--methods", "nope"], "unknown method 'nope'"),
+    (["modelbench", "--env", "pendulum-m-l", "--methods", ""], "no method given"),
+    (["modelbench", "--env", "pendulum-m-l", "--seeds", "0,5-2"], "malformed --seeds '0,5-2'"),
+    (["modelbench", "--env", "pendulum-m-l", "--seeds", "-1"], "seeds are >= 0"),
+    (["modelbench", "--env", "pendulum-m-l", "--jobs", "0"], "--jobs must be >= 1"),
+    (["demo", "--methods", ""], "error: --methods '' names no method"),
+    (["demo", "--methods", "nope"], "unknown method 'nope'"),
+    (["demo", "--env", "nope"], "unknown env 'nope'"),
+    (["sweep", "--envs", "pendulum-m-l", "--methods", "vanilla", "--seeds", "0,5-2"], "invalid seeds '0,5-2'"),
+    (["sweep", "--envs", "pendulum-m-l", "--methods", "vanilla", "--set", "model.lr=abc"], "model.lr: expected a float"),
+    (["sweep", "--envs", "pendulum-m-l", "--methods", "vanilla", "--out", ""], "error: --out is empty"),
+    (["train-ppo", "--env", "nope"], "unknown env 'nope'"),
+    (["train-ppo", "--env", "pendulum-m-l", "--set", "lr=abc"], "error: lr: expected a float, got 'abc'"),
+    (["train-ppo", "--env", "pendulum-m-l", "--seed", "-1"], "--seed must be in"),
+    (["bench", "--only", "nope"], "valid: envs, planning"),
+]
+
+
+@pytest.mark.parametrize("args, needle", MALFORMED, ids=[" ".join(a)[:60] for a, _ in MALFORMED])
+def test_malformed_invocations_of_every_command(args, needle, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # default output directories land here, if anything were written
+    (tmp_path / "keep.txt").write_text("x")
+    before = _tree(tmp_path)
+    line = _error_line(run(*args))
+    assert line.startswith("error: ") and needle in line, line
+    assert _tree(tmp_path) == before
+
+
+def test_case_insensitive_names_in_every_command():
+    from domino.experiments.modelbench import parse_methods
+
+    assert parse_methods("DOMINO,Vanilla") == ["domino", "vanilla"]
+    from domino import config as C
+
+    assert C.canonical_agent(" Random ") == "random"
+
+
+OUT_COMMANDS = {
+    "train": ["train", "--env", "pendulum-m-l", "--method", "vanilla", "--preset", "smoke"],
+    "baseline": ["baseline", "--agent", "random", "--env", "pendulum-m-l", "--preset", "smoke"],
+    "train-ppo": ["train-ppo", "--env", "pendulum-m-l", "--preset", "smoke"],
+    "sweep": ["sweep", "--envs", "pendulum-m-l", "--methods", "vanilla", "--preset", "smoke"],
+    "modelbench": ["modelbench", "--env", "pendulum-m-l", "--preset", "smoke"],
+    "demo": ["demo", "--preset", "smoke", "--methods", "vanilla"],
+    "theory": ["theory"],
+    "report": ["report", "{root}"],
+    "visualize": ["visualize", "{root}"],
+}
+OUT_PATHS = ["a file", "under a file", "/dev/null", "too long", "unwritable"]
+
+
+@pytest.mark.parametrize("command", list(OUT_COMMANDS))
+@pytest.mark.parametrize("kind", OUT_PATHS)
+def test_an_unusable_out_path_is_one_error_line_before_any_work(command, kind, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    path, needle = {
+        "a file": (afile, f"--out {str(afile)!r} is not a directory (a file)"),
+        "under a file": (afile / "sub", f"--out {str(afile / 'sub')!r}: {str(afile)!r} is a file, not a directory"),
+        "/dev/null": ("/dev/null", "--out '/dev/null' is not a directory (a special file)"),
+        "too long": (tmp_path / ("n" * 300), "File name too long"),
+        "unwritable": ("/proc/domino-out", "--out '/proc/domino-out': cannot create it in '/proc'"),
+    }[kind]
+    before = _tree(tmp_path)
+    args = [a.format(root=tmp_path) for a in OUT_COMMANDS[command]]
+    t0 = __import__("time").perf_counter()
+    line = _error_line(run(*args, "--out", str(path)))
+    assert needle in line, line
+    assert __import__("time").perf_counter() - t0 < 20  # refused up front, not after the work
+    assert _tree(tmp_path) == before
+
+
+def test_sweep_address_that_accepts_tcp_but_is_no_ray_gives_up_fast(tmp_path):
+    import socket
+    import time
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(5)  # accepts connections (the kernel does), never answers
+    port = server.getsockname()[1]
+    t0 = time.perf_counter()
+    try:
+        res = run("sweep", "--envs", "pendulum-m-l", "--methods", "vanilla", "--preset", "smoke",
+                  "--address", f"127.0.0.1:{port}", "--out", str(tmp_path / "sw"))
+    finally:
+        server.close()
+    assert time.perf_counter() - t0 < 10
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    (line,) = [line for line in res.stderr.splitlines() if line.startswith("error: ")]  # after the plan's one info line
+    assert line.startswith(f"error: cannot reach Ray cluster at 127.0.0.1:{port}: the port accepts TCP connections but "
+                           f"gave no gRPC (HTTP/2) answer")
+
+
+def test_the_ray_probe_accepts_a_grpc_server():
+    """Ray's GCS and client server are gRPC servers: the probe must let a real one through."""
+    grpc = pytest.importorskip("grpc")
+    from concurrent import futures
+
+    from domino.experiments.sweep import _check_reachable
+
+    server = grpc.server(futures.ThreadPoolExecutor(1))
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    try:
+        _check_reachable(f"127.0.0.1:{port}")  # no RayConnectionError
+    finally:
+        server.stop(0)

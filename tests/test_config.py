@@ -44,7 +44,7 @@ def test_overrides_keep_types_and_reject_bad_keys():
     assert C.episode_length(cfg.collect.episode_length, cfg.env) == 200
     bad = {
         "planner.nope=1": "valid planner keys",
-        "planner.horizon=1.5": "planner.horizon must be int",
+        "planner.horizon=1.5": "planner.horizon: expected an integer",
         "planner.precision=fp16": "fp32, medium, bf16",
         "model.nope=1": "valid fields",
         "model.num_contexts=0": "num_contexts",

@@ -22,7 +22,8 @@ from typer.testing import CliRunner
 from domino import config as C
 from domino.cli import app
 from domino.data import TrajectoryStore
-from domino.training.loop import TIMING_KEYS, CRASH_AT, CRASH_BOUNDARIES, read_metrics, train
+from domino.runs import read_metrics
+from domino.training.loop import TIMING_KEYS, CRASH_AT, CRASH_BOUNDARIES, train
 
 TIMING = TIMING_KEYS
 ITERATIONS, EPISODES = 3, 2  # smoke: 2 episodes per iteration

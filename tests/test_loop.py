@@ -9,7 +9,8 @@ import yaml
 
 from domino import config as C
 from domino.data import TrajectoryStore
-from domino.training.loop import TIMING_KEYS, RunDirError, evaluate_run, read_metrics, train
+from domino.runs import RunDirError, load_checkpoint, read_metrics
+from domino.training.loop import TIMING_KEYS, evaluate_run, train
 
 TIMING = TIMING_KEYS
 REQUIRED = {"iteration", "env_steps", "wall_s", "train_return", "test_return", "test_return_by_setting",
@@ -41,7 +42,7 @@ def test_tiny_run_of_every_method_makes_a_valid_run_dir(tmp_path, method):
     assert lines[-1]["env_steps"] == 2 * 2 * 15 and len(TrajectoryStore.load(run / "buffer")) == 4
     # the last line's evaluation, replayed from the checkpoint: the same test returns and the one-step error of
     # the trained model on exactly those test-split episodes
-    from domino.training.loop import evaluate_protocol, load_checkpoint, make_trainer
+    from domino.training.loop import evaluate_protocol, make_trainer
     from domino.training.rollout import evaluation_settings
 
     trainer = make_trainer(cfg)

@@ -16,7 +16,8 @@ from domino import config as C
 from domino.cli import app
 from domino.data.windows import history_from_arrays
 from domino.training import ppo
-from domino.training.loop import RunDirError, load_checkpoint, train
+from domino.runs import RunDirError, load_checkpoint
+from domino.training.loop import train
 
 cli = CliRunner()
 
@@ -196,7 +197,7 @@ def test_encoder_of_another_env_or_without_context_is_refused(encoder_runs, tmp_
 @pytest.mark.parametrize("args, needle", [
     (["--set", "objective=trpo"], "objective must be one of clip, adaptive_kl"),
     (["--set", "nope=1"], "unknown PPO config key 'nope'"),
-    (["--set", "lr=fast"], "lr must be float"),
+    (["--set", "lr=fast"], "lr: expected a float"),
     (["--preset", "nope"], "valid PPO presets: fast, paper, smoke"),
     (["--encoder", "/nonexistent/run"], "does not exist"),
 ])

@@ -450,7 +450,7 @@ def test_paired_differences_are_same_seed_differences_by_hand(root: Path) -> Non
 
 def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
     from domino.experiments.report import run_cost
-    from domino.training.loop import read_metrics
+    from domino.runs import read_metrics
 
     run = write_run(tmp_path, "domino", 0, [{S1: -1.0}] * 2, [-1.0] * 2)
     cfg = yaml.safe_load((run / "config.yaml").read_text())  # demo: 4 episodes of 200 steps, 4 envs per batch

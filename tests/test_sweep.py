@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from domino.cli import app
 from domino.config import ConfigError
 from domino.experiments.sweep import is_complete, load_sweep_file, parse_seeds, plan_trials
-from domino.training.loop import read_metrics
+from domino.runs import read_metrics
 
 pytest.importorskip("ray.tune")
 
@@ -311,7 +311,7 @@ def test_ppo_sweep_trains_its_encoder_first_resumes_and_skips_ppo_trials(tmp_pat
     import torch
 
     from domino.training import ppo
-    from domino.training.loop import load_checkpoint
+    from domino.runs import load_checkpoint
 
     out = tmp_path / "runs"
     d = out / "pendulum-m-l"

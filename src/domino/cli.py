@@ -19,7 +19,10 @@ app = typer.Typer(
 
 def _fail(exc: BaseException) -> None:
     """One clear line on stderr and a non-zero exit (never a traceback for bad input)."""
-    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    if isinstance(exc, OSError) and exc.strerror and exc.filename is not None:  # a file-system error: name the path
+        msg = f"{exc.strerror}: {str(exc.filename)!r}" + (f" -> {str(exc.filename2)!r}" if exc.filename2 else "")
+    else:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(2)
 
@@ -27,9 +30,17 @@ def _fail(exc: BaseException) -> None:
 def _user_errors() -> tuple[type[BaseException], ...]:
     from domino.config import ConfigError
     from domino.envs import ConfounderError, UnknownEnvError
-    from domino.training.loop import RunDirError
+    from domino.runs import RunDirError
 
-    return (ConfigError, ConfounderError, UnknownEnvError, RunDirError, FloatingPointError, ValueError, FileNotFoundError)
+    return (ConfigError, ConfounderError, UnknownEnvError, RunDirError, FloatingPointError, ValueError, OSError)
+
+
+def _out_dir(value: Optional[str], flag: str = "--out") -> Optional[Path]:
+    """An output directory option, checked before any work (RunDirError: empty, a file, under a file, too long,
+    not writable); None stays None."""
+    from domino.runs import check_out_dir
+
+    return None if value is None else check_out_dir(value, flag)
 
 
 @app.command()
@@ -59,23 +70,27 @@ def train(
     env: Optional[str] = typer.Option(None, "--env", help="Env id (domino/Pendulum-m-l-v0) or alias (pendulum-m-l)."),
     method: Optional[str] = typer.Option(None, "--method", help="domino, mino, tmcl, cadm, vanilla, ria, or the privileged oracle-context (case-insensitive)."),
     preset: str = typer.Option("paper", "--preset", help="paper, reference-code, fast, demo or smoke."),
-    seed: int = typer.Option(0, "--seed", help="Seed of everything in the run."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of everything in the run, 0 to 2**31-1."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value, e.g. --set planner.horizon=20 (repeatable)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    restart: bool = typer.Option(False, "--restart", help="Delete the run directory's buffer, metrics, checkpoint and TensorBoard events and start over (config.yaml must match)."),
 ) -> None:
     """Train a method with the model-based loop (Algorithm 1); re-running on a run directory resumes it."""
     try:
         from domino import config as C
-        from domino.training.loop import load_run_config, train as run_train
+        from domino.runs import load_run_config
+        from domino.training.loop import train as run_train
 
+        C.check_seed(seed, "--seed")
+        out = _out_dir(out_)
         if env is None and method is None and out is not None and (out / "config.yaml").exists():
             cfg = load_run_config(out)  # resume with the saved config
             for key, value in C.parse_overrides(set_).items():
                 if key != "iterations":  # the one value a run may change: more iterations extend it
                     raise C.ConfigError(f"--set {key} cannot change an existing run (only iterations can); "
                                         f"start a new run directory for other values")
-                cfg.iterations = int(value)
+                cfg.iterations = C.coerce("iterations", "int", value)
                 C.validate(cfg)
         else:
             if env is None or method is None:
@@ -83,8 +98,8 @@ def train(
             cfg = C.build_config(env, method, preset, seed, C.parse_overrides(set_))
         from domino.envs import env_info
 
-        out = out or Path("runs") / env_info(cfg.env).alias / f"{cfg.method}-{cfg.preset}-s{cfg.seed}"
-        records = run_train(cfg, out, progress=progress, log=lambda m: typer.echo(m, err=True))
+        out = out or _out_dir(str(Path("runs") / env_info(cfg.env).alias / f"{cfg.method}-{cfg.preset}-s{cfg.seed}"))
+        records = run_train(cfg, out, progress=progress, log=lambda m: typer.echo(m, err=True), restart=restart)
     except _user_errors() as exc:
         _fail(exc)
     last = records[-1]
@@ -97,8 +112,8 @@ def baseline(
     agent: str = typer.Option(..., "--agent", help="oracle (CEM on the env's true dynamics: the ceiling at the planner budget) or random (uniform actions: the floor)."),
     env: str = typer.Option(..., "--env", help="Env id or alias."),
     preset: str = typer.Option("paper", "--preset", help="Preset whose planner budget and evaluation protocol to use."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the evaluation."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<agent>-<preset>-s<seed>)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the evaluation, 0 to 2**31-1."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<agent>-<preset>-s<seed>)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value, e.g. --set planner.horizon=30 (model.* values do not apply)."),
 ) -> None:
     """Evaluate a reference agent once with a preset's planner and protocol; writes a run directory like `train`."""
@@ -107,10 +122,11 @@ def baseline(
         from domino.envs import env_info
         from domino.experiments.baseline import run_baseline
 
-        if not C.is_baseline(agent):
-            raise C.ConfigError(f"unknown agent {agent!r}; valid agents: {', '.join(C.BASELINE_AGENTS)}")
+        agent = C.canonical_agent(agent)
+        C.check_seed(seed, "--seed")
+        out = _out_dir(out_)
         cfg = C.build_config(env, agent, preset, seed, C.parse_overrides(set_))
-        out = out or Path("runs") / env_info(cfg.env).alias / f"{agent}-{cfg.preset}-s{cfg.seed}"
+        out = out or _out_dir(str(Path("runs") / env_info(cfg.env).alias / f"{agent}-{cfg.preset}-s{cfg.seed}"))
         record = run_baseline(cfg, out, progress=True, log=lambda m: typer.echo(m, err=True))[-1]
     except _user_errors() as exc:
         _fail(exc)
@@ -150,13 +166,17 @@ def evaluate(
 @app.command()
 def report(
     root: Path = typer.Argument(..., help="A folder of run directories (any depth)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Where results.md and the PNGs go (default: ROOT)."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Where results.md and the PNGs go (default: ROOT)."),
 ) -> None:
     """results.md + learning-curve PNGs from run directories, grouped by env and planner budget: raw returns (mean ± std
     over seeds) and scores normalised by the oracle/random rows of the same budget (mean and IQM, 95 % CIs)."""
     try:
         from domino.experiments.report import report as make_report
 
+        if not root.is_dir():
+            raise FileNotFoundError(f"{str(root)!r} is not a directory of run directories" if root.exists()
+                                    else f"report root {str(root)!r} does not exist")
+        out = _out_dir(out_) if out_ is not None else _out_dir(str(root), "ROOT")
         typer.echo(make_report(root, out))
     except _user_errors() as exc:
         _fail(exc)
@@ -164,7 +184,7 @@ def report(
 
 @app.command()
 def demo(
-    out: Path = typer.Option(Path("runs/demo"), "--out", help="Where the demo's run directories go."),
+    out_: str = typer.Option("runs/demo", "--out", help="Where the demo's run directories go."),
     env: str = typer.Option("pendulum-m-l", "--env", help="Env of the demo."),
     methods: str = typer.Option("domino,tmcl", "--methods", help="Comma-separated methods, trained side by side."),
     preset: str = typer.Option("demo", "--preset", help="Preset of the demo runs."),
@@ -175,7 +195,13 @@ def demo(
     try:
         from domino.experiments.demo import run_demo
 
-        run_demo(out, env, [m.strip() for m in methods.split(",") if m.strip()], preset, seed)
+        from domino import config as C
+
+        names = [m.strip() for m in methods.split(",") if m.strip()]
+        if not names:
+            raise C.ConfigError(f"--methods {methods!r} names no method; give e.g. --methods domino,tmcl")
+        C.check_seed(seed, "--seed")
+        run_demo(_out_dir(out_), env, names, preset, seed)
     except _user_errors() as exc:
         _fail(exc)
 
@@ -218,7 +244,7 @@ def sweep(
     seeds: Optional[str] = typer.Option(None, "--seeds", help="Seeds: 0-4, 0,2,5 or a mix (default 0)."),
     preset: Optional[str] = typer.Option(None, "--preset", help="Preset of every trial (default paper)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value of every model-based and reference trial, e.g. --set iterations=5 (repeatable)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Root of the run directories, OUT/<env>/<method>-<preset>-s<seed> (default runs); PPO: OUT/<env>/ppo[+METHOD]-<ppo preset>-s<seed>."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Root of the run directories, OUT/<env>/<method>-<preset>-s<seed> (default runs); PPO: OUT/<env>/ppo[+METHOD]-<ppo preset>-s<seed>."),
     ppo_preset: Optional[str] = typer.Option(None, "--ppo-preset", help="PPO preset of the ppo trials: paper, fast or smoke (default: --preset where that is one of them, else fast)."),
     ppo_set: list[str] = typer.Option([], "--ppo-set", help="Override a PPO config value of every ppo trial, e.g. --ppo-set total_steps=100000 (repeatable)."),
     encoder_preset: Optional[str] = typer.Option(None, "--encoder-preset", help="ppo+METHOD: the preset of the encoder run (default --preset)."),
@@ -243,7 +269,7 @@ def sweep(
         methods_ = methods if methods is not None else spec.get("methods")
         if not envs_ or not methods_:
             raise C.ConfigError("--envs and --methods are required (or --config FILE that gives them)")
-        root = out if out is not None else Path(spec.get("out", "runs"))
+        root = _out_dir(out_) if out_ is not None else _out_dir(spec.get("out", "runs"), "out (sweep config)")
         try:
             run_sweep(envs_, methods_, seeds if seeds is not None else spec.get("seeds", 0),
                       preset if preset is not None else str(spec.get("preset", "paper")), overrides, root,
@@ -277,16 +303,19 @@ def train_ppo(
     encoder: Optional[Path] = typer.Option(None, "--encoder", help="A `domino train` run directory of the same env whose encoder conditions π and V (frozen); left out: plain PPO."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Total env steps (default: the preset's; paper: 5M MuJoCo, 0.5M CartPole/Pendulum)."),
     preset: str = typer.Option("paper", "--preset", help="PPO preset: paper, fast or smoke."),
-    seed: int = typer.Option(0, "--seed", help="Seed of everything in the run."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>, method ppo or ppo+<encoder method>)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of everything in the run, 0 to 2**31-1."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>, method ppo or ppo+<encoder method>)."),
     set_: list[str] = typer.Option([], "--set", help="Override a PPO config value, e.g. --set objective=adaptive_kl or --set eval.every_steps=20000 (repeatable)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress."),
+    restart: bool = typer.Option(False, "--restart", help="Delete the run directory's metrics and checkpoint and start over (config.yaml must match)."),
 ) -> None:
     """PPO on the train split with a frozen context encoder (Algorithm 2); re-running on a run directory resumes it."""
     try:
         from domino import config as C
         from domino.training import ppo
 
+        C.check_seed(seed, "--seed")
+        out = _out_dir(out_)
         if env is None and encoder is None and out is not None and (out / "config.yaml").exists():
             cfg = ppo.load_ppo_config(out)  # resume with the saved config; --steps may extend it
             if set_:
@@ -300,8 +329,8 @@ def train_ppo(
             cfg = ppo.build_ppo_config(env, preset, seed, C.parse_overrides(set_), encoder=encoder, steps=steps)
         from domino.envs import env_info
 
-        out = out or Path("runs") / env_info(cfg.env).alias / f"{cfg.method}-{cfg.preset}-s{cfg.seed}"
-        records = ppo.train_ppo(cfg, out, progress=progress, log=lambda m: typer.echo(m, err=True))
+        out = out or _out_dir(str(Path("runs") / env_info(cfg.env).alias / f"{cfg.method}-{cfg.preset}-s{cfg.seed}"))
+        records = ppo.train_ppo(cfg, out, progress=progress, log=lambda m: typer.echo(m, err=True), restart=restart)
     except _user_errors() as exc:
         _fail(exc)
     last = records[-1]
@@ -313,7 +342,7 @@ def train_ppo(
 @app.command()
 def visualize(
     run_dir: Path = typer.Argument(..., help="A run directory made by `domino train` (a method with a context)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Where the PNGs, visualize.json and visualize.md go (default RUN_DIR/visualize)."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Where the PNGs, visualize.json and visualize.md go (default RUN_DIR/visualize)."),
     policy: str = typer.Option("agent", "--policy", help="agent (the run's CEM-MPC agent on its trained model) or random (uniform actions, faster)."),
     episode_length: int = typer.Option(100, "--episode-length", help="Steps per collected episode."),
     episodes: int = typer.Option(4, "--episodes", help="Episodes per F.2 setting (5 settings)."),
@@ -327,6 +356,7 @@ def visualize(
     try:
         from domino.experiments.visualize import run_visualize
 
+        out = _out_dir(out_) if out_ is not None else (_out_dir(str(run_dir / "visualize")) if run_dir.is_dir() else None)
         payload = run_visualize(run_dir, out, policy, episode_length, episodes, sweep_episodes, max_values,
                                 tsne=tsne, seed=seed, log=lambda m: typer.echo(m, err=True))
     except _user_errors() as exc:
@@ -339,7 +369,7 @@ def visualize(
 
 @app.command()
 def theory(
-    out: Path = typer.Option(Path("runs/theory"), "--out", help="Where theory.json, theory.md and theory.png go."),
+    out_: str = typer.Option("runs/theory", "--out", help="Where theory.json, theory.md and theory.png go."),
     values: str = typer.Option("16,16,16", "--values", help="Values per confounder, comma-separated (N = their count); I(u_i; T) = log M_i."),
     max_k: int = typer.Option(1024, "--max-k", help="K = 2, 4, ... up to this."),
     batch: int = typer.Option(512, "--batch", help="Monte-Carlo query sets per K."),
@@ -357,6 +387,7 @@ def theory(
         if max_k < 2:
             raise ValueError(f"--max-k must be >= 2, got {max_k}")
         ks = [2**j for j in range(1, max_k.bit_length())]  # powers of 2 up to max_k
+        out = _out_dir(out_)
         payload = run_theory(out, sizes, ks, batch, seed)
     except _user_errors() as exc:
         _fail(exc)
@@ -365,7 +396,11 @@ def theory(
 
 
 class _Interrupted(BaseException):
-    """Ctrl-C, raised past click's own KeyboardInterrupt handling (which would print "Aborted!" and exit 1)."""
+    """Ctrl-C or SIGTERM, raised past click's own KeyboardInterrupt handling (which would print "Aborted!" and exit 1)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
 
 
 @app.command()
@@ -376,7 +411,7 @@ def modelbench(
     preset: str = typer.Option("fast", "--preset", help="Preset of every method's model."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value of every method, e.g. --set model.epochs=50 (repeatable)."),
     data: Optional[Path] = typer.Option(None, "--data", help="Train on this run directory's buffer/ instead of the generated train set."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Where modelbench.{json,md,png} go (default runs/modelbench/<env>)."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Where modelbench.{json,md,png} go (default runs/modelbench/<env>)."),
     episodes: int = typer.Option(60, "--episodes", help="Generated train-split episodes for training."),
     episode_length: int = typer.Option(200, "--episode-length", help="Steps per generated episode."),
     test_episodes: int = typer.Option(4, "--test-episodes", help="Episodes per test setting."),
@@ -397,6 +432,7 @@ def modelbench(
 
         if jobs is not None and jobs < 1:
             raise C.ConfigError(f"--jobs must be >= 1, got {jobs}")
+        out = _out_dir(out_)
         payload = run_modelbench(
             env, parse_methods(methods), parse_seeds(seeds), preset, C.parse_overrides(set_), data, out,
             episodes, episode_length, test_episodes, heldout_episodes, settings, data_seed, cache, jobs, calls,
@@ -413,15 +449,16 @@ def modelbench(
 def main() -> None:
     import signal
 
-    def on_sigint(signum, frame) -> None:  # noqa: ARG001
-        raise _Interrupted()
+    def on_signal(signum, frame) -> None:  # noqa: ARG001
+        raise _Interrupted(signum)
 
-    signal.signal(signal.SIGINT, on_sigint)
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)  # `kill PID`, a scheduler's stop: the same message, exit 128 + 15
     try:
         app(prog_name="domino")
-    except _Interrupted:
+    except _Interrupted as exc:
         typer.echo("\ninterrupted; rerun the same command to resume", err=True)
-        sys.exit(130)
+        sys.exit(128 + exc.signum)  # 130 (SIGINT) or 143 (SIGTERM)
 
 
 if __name__ == "__main__":

@@ -45,6 +45,25 @@ def canonical_method(name: str) -> str:
                       f"(reference agents for `domino baseline`: {', '.join(BASELINE_AGENTS)})")
 
 
+def closest(name: str, valid: "tuple[str, ...] | list[str]", what: str) -> str:
+    """``name`` among ``valid``, case-insensitive (``ORACLE`` -> ``oracle``); ConfigError with a "did you mean" for
+    a near miss and the valid names otherwise."""
+    import difflib
+
+    key = str(name).strip().lower().replace("_", "-")
+    lowered = {v.lower(): v for v in valid}
+    if key in lowered:
+        return lowered[key]
+    close = difflib.get_close_matches(key, list(lowered), n=1, cutoff=0.6)
+    hint = f"did you mean {lowered[close[0]]!r}? " if close else ""
+    raise ConfigError(f"unknown {what} {name!r}; {hint}valid {what}s: {', '.join(valid)}")
+
+
+def canonical_agent(name: str) -> str:
+    """A reference agent of ``domino baseline`` (oracle, random), case-insensitive."""
+    return closest(name, BASELINE_AGENTS, "agent")
+
+
 @dataclass
 class CollectConfig:
     """Data collection per iteration (Algorithm 1, 'collect training samples')."""
@@ -169,15 +188,70 @@ def _apply(cfg: RunConfig, key: str, value: Any) -> None:
 
 
 _TYPES = {"int": int, "float": (int, float), "bool": bool, "str": str, "list": list, "dict": dict, "None": type(None)}
+_NAMES = {"int": "an integer", "float": "a float", "bool": "a boolean (true/false)", "str": "a string", "list": "a list",
+          "dict": "a mapping", "None": "null"}
+SEED_MAX = 2**31 - 1
+
+
+def _is(value: Any, t: type | tuple) -> bool:
+    return isinstance(value, t) and not (isinstance(value, bool) and t is not bool)
 
 
 def coerce(key: str, annotation: str, value: Any) -> Any:
-    """Check ``value`` against the field annotation (``"int"``, ``"int | str"``, ...); ints pass as floats."""
-    allowed = [_TYPES[t.strip()] for t in str(annotation).split("|") if t.strip() in _TYPES]
-    ok = any(isinstance(value, t) and not (isinstance(value, bool) and t is not bool) for t in allowed)
-    if allowed and not ok:
-        raise ConfigError(f"{key} must be {str(annotation).replace(' | ', ' or ')}, got {value!r}")
-    return float(value) if annotation == "float" else value
+    """Check ``value`` against the field annotation (``"int"``, ``"int | str"``, ``"tuple[float, ...]"``, ...); ints
+    pass as floats. ConfigError naming the key: ``model.lr: expected a float, got 'abc'``."""
+    text = str(annotation).strip()
+    if text.startswith("tuple[") and text.endswith(", ...]"):  # a tuple field: a list (YAML) or tuple of that type
+        inner = text[len("tuple["):-len(", ...]")].strip()
+        t = _TYPES.get(inner)
+        if t is None or (isinstance(value, (list, tuple)) and all(_is(v, t) for v in value)):
+            return [float(v) for v in value] if inner == "float" else value
+        raise ConfigError(f"{key}: expected a list of {_NAMES[inner].split(' ', 1)[1]}s, got {value!r}")
+    names = [t.strip() for t in text.split("|") if t.strip() in _TYPES]
+    if names and not any(_is(value, _TYPES[t]) for t in names):
+        raise ConfigError(f"{key}: expected {' or '.join(_NAMES[t] for t in names)}, got {value!r}")
+    return float(value) if text == "float" else value
+
+
+def check_types(obj: Any, prefix: str = "") -> None:
+    """Every field of a config dataclass (nested ones included) against its annotation (ConfigError naming the
+    dotted key); the ``model`` mapping of a RunConfig against ModelConfig's fields."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            check_types(value, f"{prefix}{f.name}.")
+        elif f.name == "model" and isinstance(obj, RunConfig):
+            if not isinstance(value, dict):
+                raise ConfigError(f"model: expected a mapping of model fields, got {value!r}")
+            from domino.methods import ModelConfig
+
+            types = {mf.name: str(mf.type) for mf in dataclasses.fields(ModelConfig)}
+            for name, v in value.items():
+                if name in types:
+                    coerce(f"model.{name}", types[name], v)
+        else:
+            coerce(f"{prefix}{f.name}", str(f.type), value)
+
+
+def check_seed(seed: Any, key: str = "seed") -> int:
+    """A run seed: an integer in [0, 2**31 - 1] (ConfigError naming ``key`` otherwise)."""
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"{key}: expected an integer in [0, {SEED_MAX}], got {seed!r}")
+    if not 0 <= seed <= SEED_MAX:
+        raise ConfigError(f"{key} must be in [0, {SEED_MAX}], got {seed}")
+    return seed
+
+
+def check_device(device: Any, key: str = "device") -> None:
+    """Refuse a device this machine does not have (``device=cuda`` without a visible CUDA GPU)."""
+    if device == "cpu":
+        return
+    if device != "cuda":
+        raise ConfigError(f"{key} must be one of cpu, cuda, got {device!r}")
+    import torch
+
+    if not torch.cuda.is_available():
+        raise ConfigError(f"{key}={device!r} is not available on this machine (torch sees no CUDA GPU); use {key}=cpu")
 
 
 def build_config(
@@ -195,6 +269,7 @@ def build_config(
     from domino.envs import env_info
     from domino.envs.registry import env_class
 
+    check_seed(seed)
     info = env_info(env)
     method = canonical_method(method)
     cfg = RunConfig(env=info.id, method=method, preset=preset, seed=seed)
@@ -206,10 +281,12 @@ def build_config(
     if baseline:
         cfg.iterations = 1
         validate(cfg)
+        check_device(cfg.device)
         return cfg
     # N defaults to the number of confounders of the env (reference-notes §1; appendix E.3 varies it)
     cfg.model.setdefault("num_contexts", len(env_class(info.id).space.names))
     validate(cfg)
+    check_device(cfg.device)
     cfg.model = resolved_model(cfg)  # config.yaml holds every model value, not just the overrides
     return cfg
 
@@ -223,9 +300,11 @@ def resolved_model(cfg: RunConfig) -> dict[str, Any]:
 
 
 def validate(cfg: RunConfig) -> None:
-    """Raise ConfigError for values that cannot run."""
+    """Raise ConfigError for values that cannot run (wrong types first, each naming its key)."""
     from domino.methods import METHODS, model_config
 
+    check_types(cfg)
+    check_seed(cfg.seed)
     if is_baseline(cfg.method):
         if cfg.model:
             raise ConfigError(f"the {cfg.method!r} agent has no model, but the config has model values")
@@ -303,6 +382,15 @@ def to_dict(cfg: RunConfig) -> dict[str, Any]:
 def from_dict(data: Mapping[str, Any]) -> RunConfig:
     """Inverse of ``to_dict`` (for ``config.yaml``); unknown keys are an error."""
     data = dict(data)
+    classes = {"collect": CollectConfig, "planner": PlannerConfig, "eval": EvalConfig}
+    for f in dataclasses.fields(RunConfig):  # types before construction (PlannerConfig's __post_init__ converts)
+        if f.name in classes and isinstance(data.get(f.name), Mapping):
+            section = {g.name: g for g in dataclasses.fields(classes[f.name])}
+            for key, value in data[f.name].items():
+                if key in section:
+                    coerce(f"{f.name}.{key}", str(section[key].type), value)
+        elif f.name not in classes and f.name != "model" and f.name in data:
+            coerce(f.name, str(f.type), data[f.name])
     try:
         sections = {
             "collect": CollectConfig(**data.pop("collect", {})),

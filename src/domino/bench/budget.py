@@ -272,7 +272,8 @@ def model_summary(rows: Sequence[dict]) -> list[dict]:
 
 def _load_run(run_dir: str | Path) -> dict:
     from domino import config as C
-    from domino.training.loop import RunDirError, load_checkpoint, load_run_config, make_agent, make_trainer
+    from domino.runs import RunDirError, load_checkpoint, load_run_config
+    from domino.training.loop import make_agent, make_trainer
 
     cfg = load_run_config(Path(run_dir))
     if C.is_baseline(cfg.method):

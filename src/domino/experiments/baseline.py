@@ -17,13 +17,9 @@ from typing import Callable
 import torch
 
 from domino import config as C
-from domino.training.loop import (
-    METRICS,
-    prepare_run_dir,
-    eval_steps,
-    evaluate_protocol,
-    read_metrics,
-)
+from domino import runs
+from domino.runs import METRICS, prepare_run_dir, read_metrics
+from domino.training.loop import eval_steps, evaluate_protocol
 from domino.training.rollout import evaluation_settings
 from domino.utils import atomic_write_text
 
@@ -42,12 +38,27 @@ def run_baseline(cfg: C.RunConfig, run_dir: str | Path, progress: bool = False,
 
         if not has_true_dynamics(cfg.env):
             raise NoTrueDynamicsError(f"{cfg.env} has no true-dynamics model for the oracle agent")
-    run_dir = Path(run_dir)
-    prepare_run_dir(cfg, run_dir)
-    records = read_metrics(run_dir)
+    C.validate(cfg)
+    C.check_device(cfg.device)
+    run_dir = runs.check_out_dir(run_dir)
+    fresh = not run_dir.exists()
+    runs.make_dir(run_dir)
+    try:
+        with runs.locked(run_dir):
+            return _run_baseline(cfg, run_dir, progress, log)
+    finally:
+        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
+            run_dir.rmdir()  # refused before anything was written: leave nothing behind
+
+
+def _run_baseline(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str], None]) -> list[dict]:
+    saved = prepare_run_dir(cfg, run_dir)  # RunDirError: another config
+    records = read_metrics(run_dir)  # strict: RunDirError naming a malformed line
     if records:
         log(f"{run_dir}: the {cfg.method} baseline is already complete")
         return records[:1]
+    if saved is None:
+        runs.write_config(run_dir, C.to_dict(cfg))
     torch.set_num_threads(cfg.torch_threads)
     test_settings = evaluation_settings(cfg.env, "test", cfg.eval.settings)
     total = eval_steps(cfg, len(test_settings))

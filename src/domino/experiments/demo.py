@@ -51,7 +51,7 @@ def run_demo(out: Path, env: str, methods: list[str], preset: str = "demo", seed
     from rich.table import Table
 
     from domino.experiments.report import baseline_lines, normalised_scores, plot_learning_curves
-    from domino.training.loop import read_metrics
+    from domino.runs import read_metrics
 
     console = Console()
     agents = list(methods) + [a for a in REFERENCE_AGENTS if a not in methods]

@@ -224,7 +224,7 @@ def load_or_generate(spec: DataSpec, cache_dir: str | os.PathLike, log: Callable
 
 def run_buffer(run_dir: str | os.PathLike) -> tuple[C.RunConfig, Path]:
     """(config, buffer dir) of a run directory made by `domino train`; RunDirError if it is not one."""
-    from domino.training.loop import BUFFER, RunDirError, load_run_config
+    from domino.runs import BUFFER, RunDirError, load_run_config
 
     cfg = load_run_config(Path(run_dir))  # RunDirError: missing / not a run directory / corrupt
     buffer = Path(run_dir) / BUFFER
@@ -762,6 +762,8 @@ def parse_seeds(text: str) -> list[int]:
         try:
             if "-" in part[1:]:
                 lo, hi = part.split("-", 1) if not part.startswith("-") else (part, part)
+                if int(hi) < int(lo):
+                    raise ValueError
                 seeds += list(range(int(lo), int(hi) + 1))
             else:
                 seeds.append(int(part))
@@ -769,17 +771,19 @@ def parse_seeds(text: str) -> list[int]:
             raise ValueError(f"malformed --seeds {text!r}; expected e.g. 0-2 or 0,1,2") from None
     if not seeds:
         raise ValueError(f"--seeds {text!r} names no seed")
+    if min(seeds) < 0:
+        raise ValueError(f"malformed --seeds {text!r}: seeds are >= 0")
     return sorted(dict.fromkeys(seeds))
 
 
 def parse_methods(text: str | Sequence[str]) -> list[str]:
+    from domino.config import closest
     from domino.methods import METHODS
 
     items = [m.strip() for m in (text.split(",") if isinstance(text, str) else text) if m.strip()]
-    bad = [m for m in items if m not in METHODS]
-    if bad or not items:
-        raise ValueError(f"unknown method(s) {', '.join(bad) or '(none)'} for modelbench; valid: {', '.join(METHODS)}")
-    return list(dict.fromkeys(items))
+    if not items:
+        raise ValueError(f"no method given for modelbench; valid: {', '.join(METHODS)}")
+    return list(dict.fromkeys(closest(m, tuple(METHODS), "method") for m in items))  # case-insensitive
 
 
 def default_methods() -> list[str]:

@@ -24,7 +24,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
-from domino.training.loop import read_metrics
+from domino.runs import read_metrics
 
 CURVES = (("test_return", "test return (unseen confounders)"), ("train_return", "train-split return"),
           ("pred_error_test", "one-step prediction error (test split)"))

@@ -188,6 +188,17 @@ def load_sweep_file(path: str | Path) -> dict[str, Any]:
     unknown = sorted(set(data) - valid)
     if unknown:
         raise C.ConfigError(f"unknown key(s) in sweep config {path}: {', '.join(unknown)}; valid: {', '.join(sorted(valid))}")
+    for key in ("envs", "methods"):  # a comma-separated string or a list of names
+        value = data.get(key)
+        if value is not None and not (isinstance(value, str) or (isinstance(value, list) and all(isinstance(v, str) for v in value))):
+            raise C.ConfigError(f"{key} in sweep config {path}: expected a list of names or a comma-separated string, "
+                                f"got {value!r}")
+    seeds = data.get("seeds")
+    if seeds is not None and not (isinstance(seeds, (int, str)) and not isinstance(seeds, bool) or (
+            isinstance(seeds, list) and all(isinstance(v, (int, str)) and not isinstance(v, bool) for v in seeds))):
+        raise C.ConfigError(f"seeds in sweep config {path}: expected e.g. 0-4, 0,2,5, 3 or a list of those, got {seeds!r}")
+    if "out" in data and not isinstance(data["out"], str):
+        raise C.ConfigError(f"out in sweep config {path}: expected a directory path, got {data['out']!r}")
     overrides = data.get("set") or {}
     if isinstance(overrides, Mapping):  # nested or dotted keys, values typed by YAML
         overrides = C.parse_overrides([f"{k}={_yaml_scalar(v)}" for k, v in C.flatten(overrides).items()])
@@ -350,7 +361,7 @@ def resolve_ppo(trial: Trial):
     another config, or an unusable encoder run: another env, no context, ...)."""
     import copy
 
-    from domino.training.loop import RunDirError
+    from domino.runs import RunDirError
     from domino.training.ppo import load_encoder, validate_ppo
 
     if trial.encoder is None:
@@ -374,7 +385,7 @@ def _differing(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]
 def _check_ppo_run_dir(trial: Trial, cfg=None) -> None:
     """A PPO trial's existing run directory must hold the same PPO config (``total_steps`` may differ: extend);
     without ``cfg`` (the encoder not loaded yet) the encoder's config and iteration are not compared."""
-    from domino.training.loop import CONFIG, RunDirError
+    from domino.runs import CONFIG, RunDirError
     from domino.training.ppo import load_ppo_config, ppo_to_dict
 
     if not (trial.run_dir / CONFIG).exists():
@@ -393,7 +404,7 @@ def _check_ppo_run_dir(trial: Trial, cfg=None) -> None:
 
 def _check_run_dir(trial: Trial) -> None:
     """Refuse, before Ray starts, a run directory made with another config (``iterations`` may differ: extend)."""
-    from domino.training.loop import CONFIG, RunDirError, load_run_config
+    from domino.runs import CONFIG, RunDirError, load_run_config
 
     if trial.ppo:
         return _check_ppo_run_dir(trial)
@@ -410,7 +421,7 @@ def _check_run_dir(trial: Trial) -> None:
 def is_complete(trial: Trial) -> bool:
     """Whether the trial's run directory holds every iteration (one line for a baseline; a PPO run: every
     evaluation, ``PPOConfig.iterations``)."""
-    from domino.training.loop import read_metrics
+    from domino.runs import read_metrics
 
     return len(read_metrics(trial.run_dir)) >= trial.cfg.iterations
 
@@ -419,7 +430,7 @@ def schedule(trials: list[Trial], pending: list[Trial]) -> tuple[list[Trial], li
     """The two rounds of a sweep's pending trials: ``ppo+<method>`` trials whose encoder run is a pending trial of
     the same sweep go second (after it); all others first. Raises ConfigError, before Ray starts, for a
     ``ppo+<method>`` trial whose encoder run is no trial of the sweep and is missing or unfinished."""
-    from domino.training.loop import CONFIG, load_run_config, read_metrics
+    from domino.runs import CONFIG, load_run_config, read_metrics
 
     by_dir = {t.run_dir.resolve(): t for t in trials}
     waiting = {t.run_dir.resolve() for t in pending}
@@ -471,11 +482,35 @@ def _check_reachable(address: str, timeout: float = 3.0) -> None:
         raise RayConnectionError(f"cannot reach Ray cluster at {address!r}: expected HOST:PORT (e.g. 10.0.0.5:6379), "
                                  f"ray://HOST:PORT or auto")
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
-            pass
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout) as conn:
+            speaks_grpc = _answers_http2(conn, timeout)
     except OSError as exc:
         reason = exc.strerror or str(exc) or type(exc).__name__
         raise RayConnectionError(f"cannot reach Ray cluster at {address}: {reason}") from None
+    if not speaks_grpc:
+        raise RayConnectionError(f"cannot reach Ray cluster at {address}: the port accepts TCP connections but gave no "
+                                 f"gRPC (HTTP/2) answer within {timeout:g} s, so it is no Ray GCS or Ray client server")
+
+
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"  # + empty SETTINGS
+
+
+def _answers_http2(conn: socket.socket, timeout: float) -> bool:
+    """Whether the server on ``conn`` speaks HTTP/2, as every gRPC server (Ray's GCS and client server) does: its
+    first frame after the client preface is a SETTINGS frame (type 0x4 at byte 3 of the 9-byte frame header)."""
+    conn.settimeout(timeout)
+    try:
+        conn.sendall(_HTTP2_PREFACE)
+        head = b""
+        deadline = time.monotonic() + timeout
+        while len(head) < 9 and time.monotonic() < deadline:
+            chunk = conn.recv(9 - len(head))
+            if not chunk:
+                break
+            head += chunk
+    except OSError:
+        return False
+    return len(head) == 9 and head[3] == 0x04
 
 
 def _cores() -> int:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import time
@@ -13,7 +12,6 @@ from typing import Any, Callable, Sequence
 import gymnasium as gym
 import numpy as np
 import torch
-import yaml
 
 from domino import config as C
 from domino.data import Episode, TrajectoryStore
@@ -22,19 +20,23 @@ from domino.envs.confounders import draw
 from domino.envs.registry import env_class
 from domino.training import instruments
 from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout, setting_key
-from domino.utils import append_jsonl, atomic_torch_save, atomic_write_text, seed_everything
+from domino.utils import append_jsonl, atomic_torch_save, seed_everything
 
 
-class RunDirError(RuntimeError):
-    """A run directory that is missing, corrupt, or was made with another config."""
-
-
-CONFIG, METRICS, CHECKPOINT, BUFFER, TB = "config.yaml", "metrics.jsonl", "checkpoint.pt", "buffer", "tb"
-
-
-def _seed(*parts: int) -> int:
-    """A 31-bit seed derived from (run seed, iteration, purpose, ...), stable across resumes."""
-    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1)[0] & 0x7FFFFFFF)
+from domino import runs
+from domino.runs import (  # noqa: F401  (the run-directory contract; re-exported for older importers)
+    BUFFER,
+    CHECKPOINT,
+    CONFIG,
+    METRICS,
+    TB,
+    RunDirError,
+    load_checkpoint,
+    load_run_config,
+    prepare_run_dir,
+    read_metrics,
+)
+from domino.runs import derive_seed as _seed
 
 
 # ----------------------------------------------------------------------------------------------
@@ -165,85 +167,19 @@ def _random_train_settings(cfg: C.RunConfig, count: int, seed: int) -> list[dict
 
 
 # ----------------------------------------------------------------------------------------------
-# the run directory
+# the run directory (the contract: domino.runs)
 # ----------------------------------------------------------------------------------------------
-def read_metrics(run_dir: Path) -> list[dict]:
-    """Whole lines of metrics.jsonl (a torn last line from a kill is dropped)."""
-    path = Path(run_dir) / METRICS
-    if not path.exists():
-        return []
-    records = []
-    for line in path.read_text().splitlines():
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return records
-
-
-def load_run_config(run_dir: Path) -> C.RunConfig:
-    path = Path(run_dir) / CONFIG
-    if Path(run_dir).is_file():
-        raise RunDirError(f"{str(run_dir)!r} is a file, not a run directory")
-    if not Path(run_dir).is_dir():
-        raise RunDirError(f"run directory {str(run_dir)!r} does not exist")
-    if not path.exists():
-        raise RunDirError(f"{str(run_dir)!r} is not a run directory (no {CONFIG})")
+def _load_trainer_state(trainer, ckpt: dict, path: Path) -> None:
+    """The checkpoint's trainer state into ``trainer``; RunDirError for a checkpoint of another kind or config."""
+    if ckpt.get("kind") == "ppo" or not isinstance(ckpt.get("trainer"), dict) or "num_episodes" not in ckpt:
+        raise RunDirError(f"{path} is not a model-based checkpoint (made by another command); rerun with --restart "
+                          f"to start over")
     try:
-        data = yaml.safe_load(path.read_text())
-        if not isinstance(data, dict):
-            raise ValueError("not a mapping")
-    except (yaml.YAMLError, ValueError) as exc:
-        raise RunDirError(f"corrupt {path}: {str(exc).splitlines()[0]}") from exc
-    if data.get("kind") == "ppo":  # a `domino train-ppo` run directory (domino.training.ppo)
-        raise RunDirError(f"{str(run_dir)!r} is a PPO run directory (made by `domino train-ppo`), not a model-based "
-                          f"one: resume or extend it with `domino train-ppo --out {run_dir}`; `domino evaluate "
-                          f"{run_dir}` evaluates it")
-    try:
-        return C.from_dict(data)
-    except ValueError as exc:
-        raise RunDirError(f"corrupt {path}: {str(exc).splitlines()[0]}") from exc
-
-
-def load_checkpoint(run_dir: Path) -> dict | None:
-    path = Path(run_dir) / CHECKPOINT
-    if not path.exists():
-        return None
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001  (any unpickling failure means a corrupt file)
-        raise RunDirError(f"corrupt checkpoint {path}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
-
-
-def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
-    keys = sorted(set(a) | set(b))
-    out = []
-    for k in keys:
-        va, vb = a.get(k, "<unset>"), b.get(k, "<unset>")
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += _config_diff(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            out.append(f"{prefix}{k}: {va!r} vs {vb!r}")
-    return out
-
-
-def prepare_run_dir(cfg: C.RunConfig, run_dir: Path) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    path = run_dir / CONFIG
-    wanted = C.to_dict(cfg)
-    if path.exists():
-        saved = C.to_dict(load_run_config(run_dir))
-        diff = _config_diff({**saved, "iterations": None}, {**wanted, "iterations": None})  # more iterations = extend
-        if diff:
-            presets = (f"saved preset {saved['preset']!r}, requested {wanted['preset']!r}" if saved["preset"] != wanted["preset"]
-                       else f"both preset {saved['preset']!r}")
-            raise RunDirError(
-                f"run directory {str(run_dir)!r} was made with another config ({presets}; {len(diff)} difference(s), "
-                f"saved vs requested: {'; '.join(diff)}); use another --out, or `--out {run_dir}` alone to resume it"
-            )
-        if saved == wanted:
-            return
-    atomic_write_text(path, yaml.safe_dump(wanted, sort_keys=False))
+        trainer.load_state_dict(ckpt["trainer"])
+    except Exception as exc:  # noqa: BLE001  (shapes, keys: a checkpoint of another run)
+        raise RunDirError(f"checkpoint {path} does not fit this run's config (its state does not load into this "
+                          f"{trainer.config.method} model, {type(exc).__name__}); it belongs to another run: rerun "
+                          f"with --restart to start over") from exc
 
 
 # ----------------------------------------------------------------------------------------------
@@ -254,34 +190,63 @@ TIMING_KEYS = frozenset({"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_pe
                          "eval_plan_ms_per_step", "instrument_s"})
 
 
-def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Callable[[str], None] = print) -> list[dict]:
-    """Run (or resume) Algorithm 1 in ``run_dir``; returns every metrics record of the run."""
+def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Callable[[str], None] = print,
+          restart: bool = False) -> list[dict]:
+    """Run (or resume) Algorithm 1 in ``run_dir``; returns every metrics record of the run. The run directory's
+    rules (exclusive lock, strict metrics, resume or refuse, config.yaml rewritten after the work): domino.runs.
+    ``restart``: delete the run's buffer, metrics, checkpoint and TensorBoard events first and start over."""
     if C.is_baseline(cfg.method):
         raise C.ConfigError(f"{cfg.method!r} is a reference agent, not a method to train: use `domino baseline --agent {cfg.method}`")
-    run_dir = Path(run_dir)
-    prepare_run_dir(cfg, run_dir)
+    C.validate(cfg)
+    C.check_device(cfg.device)
+    run_dir = runs.check_out_dir(run_dir)
+    fresh = not run_dir.exists()
+    runs.make_dir(run_dir)
+    try:
+        with runs.locked(run_dir):
+            return _train(cfg, run_dir, progress, log, restart)
+    finally:
+        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
+            run_dir.rmdir()  # refused before anything was written: leave nothing behind
+
+
+def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str], None], restart: bool) -> list[dict]:
+    """``train`` with the run directory locked."""
+    saved = prepare_run_dir(cfg, run_dir)  # the saved config (RunDirError: another one), None: a fresh run
+    if restart:
+        runs.restart_run_dir(run_dir)
+        log(f"{run_dir}: --restart: deleted its buffer, metrics, checkpoint and TensorBoard events; starting over")
     torch.set_num_threads(cfg.torch_threads)
     trainer = make_trainer(cfg)
     store = TrajectoryStore()
     start, wall_before, env_steps = 0, 0.0, 0
-    records = read_metrics(run_dir)
+    metrics = runs.scan_metrics(run_dir)  # RunDirError naming a malformed line
     ckpt = load_checkpoint(run_dir)
+    if ckpt is not None:
+        _load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)  # RunDirError: another kind of run, or another config
+    done = runs.check_resume(metrics, None if ckpt is None else ckpt["iteration"], cfg.iterations)
+    runs.check_iterations(run_dir, None if saved is None else saved.iterations, cfg.iterations,
+                          done if ckpt is not None else 0)
     buffer = run_dir / BUFFER
     if ckpt is not None:
-        trainer.load_state_dict(ckpt["trainer"])
-        start = ckpt["iteration"] + 1
-        _drop_episodes(buffer, ckpt["num_episodes"])  # those of an iteration that did not complete
+        start = done
+        runs.drop_episodes(buffer, ckpt["num_episodes"])  # those of an iteration that did not complete
         store = TrajectoryStore.load(buffer) if buffer.exists() else TrajectoryStore()
         if len(store) != ckpt["num_episodes"]:
-            raise RunDirError(f"{buffer} holds {len(store)} episodes, the checkpoint expects {ckpt['num_episodes']}")
-        records = [r for r in records if r["iteration"] < start]
-        if not records or records[-1]["iteration"] < ckpt["iteration"]:
-            records.append(ckpt["record"])  # killed between checkpoint and metrics line
+            raise RunDirError(f"{buffer} holds {len(store)} episodes, the checkpoint expects {ckpt['num_episodes']}; "
+                              f"rerun with --restart to start over")
+        records = runs.repair_metrics(metrics, ckpt)  # a torn last line dropped, the checkpoint's line appended
         wall_before, env_steps = ckpt["record"]["wall_s"], ckpt["record"]["env_steps"]
+    elif done:  # every iteration's metrics and no checkpoint: a results tree (config.yaml + metrics.jsonl)
+        log(f"{run_dir}: all {cfg.iterations} iterations already complete")
+        return metrics.records
     else:  # killed during iteration 0 (or a fresh run): nothing of it counts
-        records = []
-        _drop_episodes(buffer, 0)
-    atomic_write_text(run_dir / METRICS, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+        runs.drop_episodes(buffer, 0)
+        records = runs.repair_metrics(metrics, None)
+    if saved is None:
+        runs.write_config(run_dir, C.to_dict(cfg))  # a fresh run: its config before its first iteration
+    elif C.to_dict(saved) != C.to_dict(cfg) and start < cfg.iterations:  # an extend: written once an iteration is done
+        records = runs.ExtendOnFirstRecord(records, lambda: runs.write_config(run_dir, C.to_dict(cfg)))
     if start >= cfg.iterations:
         log(f"{run_dir}: all {cfg.iterations} iterations already complete")
         return records
@@ -424,17 +389,6 @@ def _store_of(episodes: list[Episode]) -> TrajectoryStore:
     return store
 
 
-def _drop_episodes(buffer: Path, keep: int) -> None:
-    """Delete buffered episodes with index >= ``keep`` (written by an iteration that did not complete)."""
-    for path in buffer.glob("episode_*.npz"):
-        try:
-            index = int(path.stem.split("_")[1])
-        except (IndexError, ValueError):
-            continue
-        if index >= keep:
-            path.unlink()
-
-
 def _short(losses: dict) -> dict:
     return {k: v for k, v in losses.items() if k in ("loss_pred", "loss_nce")}
 
@@ -571,6 +525,7 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
     cfg = load_run_config(run_dir)
     if split not in ("test", "train"):
         raise RunDirError(f"unknown split {split!r}; valid splits: test, train")
+    C.check_device(cfg.device)
     torch.set_num_threads(cfg.torch_threads)
     if C.is_baseline(cfg.method):  # oracle / random: no model to load
         trainer, iteration = None, 0
@@ -579,7 +534,7 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
         if ckpt is None:
             raise RunDirError(f"{str(run_dir)!r} has no checkpoint yet (no completed iteration)")
         trainer = make_trainer(cfg)
-        trainer.load_state_dict(ckpt["trainer"])
+        _load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)
         iteration = ckpt["iteration"]
     n = episodes if episodes is not None else cfg.eval.episodes_per_setting
     if n < 1:

@@ -27,7 +27,6 @@ iteration's steps per env a multiple of the episode length, so nothing is cut.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -42,17 +41,14 @@ from torch import nn
 
 from domino import config as C
 from domino.config import ConfigError, parse_overrides  # noqa: F401  (parse_overrides: the --set parser of train-ppo)
-from domino.utils import append_jsonl, atomic_torch_save, atomic_write_text, seed_everything
+from domino import runs
+from domino.runs import CHECKPOINT, CONFIG, METRICS, RunDirError, load_checkpoint  # noqa: F401  (the run-directory contract)
+from domino.runs import derive_seed as _seed
+from domino.utils import append_jsonl, atomic_torch_save, seed_everything
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets" / "ppo"
-CONFIG, METRICS, CHECKPOINT = "config.yaml", "metrics.jsonl", "checkpoint.pt"
 OBJECTIVES = ("clip", "adaptive_kl")
 CLASSIC_FAMILIES = ("CartPoleSwingUp", "Pendulum")  # appendix D.2: 0.5M steps; MuJoCo: 5M
-
-
-def _seed(*parts: int) -> int:
-    """A 31-bit seed derived from (run seed, iteration, purpose, ...): the same formula as the model-based loop."""
-    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -180,8 +176,9 @@ def build_ppo_config(env: str, preset: str = "paper", seed: int = 0, overrides: 
     """
     from domino.envs import env_info
 
+    C.check_seed(seed)
     info = env_info(env)
-    cfg = PPOConfig(env=info.id, preset=preset, seed=int(seed))
+    cfg = PPOConfig(env=info.id, preset=preset, seed=seed)
     for key, value in {**load_ppo_preset(preset), **(overrides or {})}.items():
         _apply(cfg, key, value)
     if steps is not None:
@@ -194,11 +191,14 @@ def build_ppo_config(env: str, preset: str = "paper", seed: int = 0, overrides: 
         cfg.encoder_config = loaded.config
         cfg.method = f"ppo+{loaded.method}"
     validate_ppo(cfg)
+    C.check_device(cfg.device)
     return cfg
 
 
 def validate_ppo(cfg: PPOConfig) -> None:
-    """Raise ConfigError for values that cannot run."""
+    """Raise ConfigError for values that cannot run (wrong types first, each naming its key)."""
+    C.check_types(cfg)
+    C.check_seed(cfg.seed)
     if cfg.kind != "ppo":
         raise ConfigError(f"kind must be 'ppo', got {cfg.kind!r}")
     positive = {"total_steps": cfg.total_steps, "num_envs": cfg.num_envs, "rollout_steps": cfg.rollout_steps,
@@ -312,7 +312,7 @@ def _encoder_from_config(enc_cfg: dict, state: dict | None, device: str):
 def load_encoder(run_dir: str | Path, env_id: str, device: str = "cpu") -> FrozenEncoder:
     """The frozen encoder of a model-based run directory, checked against ``env_id`` (RunDirError, one line)."""
     from domino.envs import env_info
-    from domino.training.loop import RunDirError, load_checkpoint, load_run_config
+    from domino.runs import load_run_config
 
     run_dir = Path(run_dir)
     if is_ppo_run(run_dir):
@@ -855,8 +855,6 @@ def is_ppo_run(run_dir: str | Path) -> bool:
 
 
 def load_ppo_config(run_dir: str | Path) -> PPOConfig:
-    from domino.training.loop import RunDirError
-
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunDirError(f"run directory {str(run_dir)!r} does not exist")
@@ -876,41 +874,31 @@ def load_ppo_config(run_dir: str | Path) -> PPOConfig:
         if not isinstance(data, dict) or data.get("kind") != "ppo":
             raise ValueError("not a PPO run config (no `kind: ppo`)")
         return ppo_from_dict(data)
-    except (yaml.YAMLError, ValueError) as exc:
+    except (yaml.YAMLError, ValueError, UnicodeDecodeError) as exc:
         raise RunDirError(f"corrupt {path}: {str(exc).splitlines()[0]}") from exc
+    except OSError as exc:
+        raise RunDirError(f"cannot read {path}: {exc.strerror or exc}") from exc
 
 
 def _load_ckpt(run_dir: Path) -> dict | None:
-    from domino.training.loop import load_checkpoint
-
-    return load_checkpoint(run_dir)
-
-
-def _diff(a: dict, b: dict, prefix: str = "") -> list[str]:
-    out = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k, "<unset>"), b.get(k, "<unset>")
-        if isinstance(va, dict) and isinstance(vb, dict) and k != "encoder_config":
-            out += _diff(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            out.append(f"{prefix}{k}" if k == "encoder_config" else f"{prefix}{k}: {va!r} vs {vb!r}")
-    return out
+    ckpt = load_checkpoint(run_dir)
+    if ckpt is not None and (ckpt.get("kind") != "ppo" or not isinstance(ckpt.get("learner"), dict)):
+        raise RunDirError(f"{run_dir / CHECKPOINT} is not a PPO checkpoint; rerun with --restart to start over")
+    return ckpt
 
 
-def _prepare(cfg: PPOConfig, run_dir: Path) -> None:
-    from domino.training.loop import RunDirError
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    wanted = ppo_to_dict(cfg)
-    if (run_dir / CONFIG).exists():
-        saved = ppo_to_dict(load_ppo_config(run_dir))
-        diff = _diff({**saved, "total_steps": None}, {**wanted, "total_steps": None})  # more steps = extend
-        if diff:
-            raise RunDirError(f"run directory {str(run_dir)!r} was made with another PPO config ({len(diff)} difference(s), "
-                              f"saved vs requested: {'; '.join(diff)}); use another --out, or `--out {run_dir}` alone to resume it")
-        if saved == wanted:
-            return
-    atomic_write_text(run_dir / CONFIG, yaml.safe_dump(wanted, sort_keys=False))
+def _prepare(cfg: PPOConfig, run_dir: Path) -> PPOConfig | None:
+    """The saved config of ``run_dir`` (None: a fresh run); RunDirError for another one (``total_steps`` may
+    differ: more extends, fewer is refused by the caller). Writes nothing."""
+    if not (run_dir / CONFIG).exists():
+        return None
+    saved_cfg = load_ppo_config(run_dir)
+    saved, wanted = ppo_to_dict(saved_cfg), ppo_to_dict(cfg)
+    diff = runs.config_diff({**saved, "total_steps": None}, {**wanted, "total_steps": None}, opaque=("encoder_config",))
+    if diff:
+        raise RunDirError(f"run directory {str(run_dir)!r} was made with another PPO config ({len(diff)} difference(s), "
+                          f"saved vs requested: {'; '.join(diff)}); use another --out, or `--out {run_dir}` alone to resume it")
+    return saved_cfg
 
 
 def _rebuild_encoder(cfg: PPOConfig, state: dict | None) -> FrozenEncoder | None:
@@ -920,8 +908,6 @@ def _rebuild_encoder(cfg: PPOConfig, state: dict | None) -> FrozenEncoder | None
     if state is None:
         enc = load_encoder(cfg.encoder, cfg.env, cfg.device)
         if enc.config != cfg.encoder_config:
-            from domino.training.loop import RunDirError
-
             raise RunDirError(f"encoder run {cfg.encoder!r} changed since this PPO run's config was written; start a new run")
         return enc
     trainer, _ = _encoder_from_config(cfg.encoder_config, None, cfg.device)
@@ -943,37 +929,61 @@ TIMING_KEYS = ("wall_s", "collect_s", "train_s", "eval_s", "steps_per_s")
 
 
 def train_ppo(cfg: PPOConfig, run_dir: str | Path, progress: bool = True, log: Callable[[str], None] = print,
-              stop_after: int | None = None) -> list[dict]:
+              stop_after: int | None = None, restart: bool = False) -> list[dict]:
     """Run (or resume) PPO in ``run_dir``; every metrics record of the run. ``stop_after``: return after that
-    many iterations of this call (a test hook standing in for a kill at an iteration boundary)."""
-    from domino.training.loop import RunDirError, read_metrics
-
+    many iterations of this call (a test hook standing in for a kill at an iteration boundary). The run
+    directory's rules (lock, strict metrics, resume or refuse): domino.runs; ``restart``: start over."""
     validate_ppo(cfg)
-    run_dir = Path(run_dir)
+    C.check_device(cfg.device)
+    run_dir = runs.check_out_dir(run_dir)
+    fresh = not run_dir.exists()
+    runs.make_dir(run_dir)
+    try:
+        with runs.locked(run_dir):
+            return _train_ppo(cfg, run_dir, progress, log, stop_after, restart)
+    finally:
+        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
+            run_dir.rmdir()  # refused before anything was written: leave nothing behind
+
+
+def _train_ppo(cfg: PPOConfig, run_dir: Path, progress: bool, log: Callable[[str], None], stop_after: int | None,
+               restart: bool) -> list[dict]:
     torch.set_num_threads(cfg.torch_threads)
-    _prepare(cfg, run_dir)
+    saved = _prepare(cfg, run_dir)
+    if restart:
+        runs.restart_run_dir(run_dir)
+        log(f"{run_dir}: --restart: deleted its metrics and checkpoint; starting over")
+    metrics = runs.scan_metrics(run_dir)
     ckpt = _load_ckpt(run_dir)
+    done = runs.check_resume(metrics, None if ckpt is None else ckpt["iteration"], cfg.iterations)
+    if saved is not None and cfg.total_steps < saved.total_steps:
+        raise RunDirError(f"total_steps={cfg.total_steps} is fewer than run directory {str(run_dir)!r} already has "
+                          f"({saved.total_steps}); a run is never shortened: give --steps >= {saved.total_steps}, or another --out")
+    runs.check_iterations(run_dir, None, cfg.iterations, done if ckpt is not None else 0, key="iterations (total_steps)")
+    if ckpt is None and done:  # every iteration's metrics and no checkpoint: a results tree
+        log(f"{run_dir}: all {cfg.iterations} iterations ({cfg.total_updates} updates) already complete")
+        return metrics.records
     encoder = _rebuild_encoder(cfg, None if ckpt is None else ckpt.get("encoder"))
     learner, envs = _make_learner(cfg, encoder)
-    records = read_metrics(run_dir)
     start, wall_before, env_steps = 0, 0.0, 0
     if ckpt is not None:
-        if ckpt.get("kind") != "ppo":
-            raise RunDirError(f"{run_dir / CHECKPOINT} is not a PPO checkpoint")
-        learner.load_state_dict(ckpt["learner"])
-        start = ckpt["iteration"] + 1
-        records = [r for r in records if r["iteration"] < start]
-        if not records or records[-1]["iteration"] < ckpt["iteration"]:
-            records.append(ckpt["record"])  # killed between checkpoint and metrics line
+        try:
+            learner.load_state_dict(ckpt["learner"])
+        except Exception as exc:  # noqa: BLE001  (shapes, keys: a checkpoint of another run)
+            detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise RunDirError(f"checkpoint {run_dir / CHECKPOINT} does not fit this run's config ({detail[:200]}); "
+                              f"rerun with --restart to start over") from exc
+        start = done
         wall_before, env_steps = ckpt["record"]["wall_s"], ckpt["record"]["env_steps"]
-    else:
-        records = []
-    atomic_write_text(run_dir / METRICS, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+    records = runs.repair_metrics(metrics, ckpt)
+    if saved is None:
+        runs.write_config(run_dir, ppo_to_dict(cfg))  # a fresh run: its config before its first iteration
     if start >= cfg.iterations:
         log(f"{run_dir}: all {cfg.iterations} iterations ({cfg.total_updates} updates) already complete")
         return records
     if start > 0:
         log(f"{run_dir}: resuming after iteration {start - 1} ({env_steps} env steps)")
+    extend = saved is not None and ppo_to_dict(saved) != ppo_to_dict(cfg)  # config.yaml says so once an iteration is done
     runner = VecRunner(envs, encoder, learner.device)
     evaluator = Evaluator(cfg)
     bar = _PPOProgress(progress, cfg, env_steps, log)
@@ -1023,6 +1033,9 @@ def train_ppo(cfg: PPOConfig, run_dir: str | Path, progress: bool = True, log: C
                                "config": ppo_to_dict(cfg)}, run_dir / CHECKPOINT)
             append_jsonl(run_dir / METRICS, record)
             records.append(record)
+            if extend:
+                runs.write_config(run_dir, ppo_to_dict(cfg))
+                extend = False
             bar.done(it, record)
             done_here += 1
             if stop_after is not None and done_here >= stop_after:
@@ -1085,8 +1098,6 @@ def evaluate_ppo_run(run_dir: str | Path, split: str = "test", episodes: int | N
                      progress: bool = False) -> dict[str, Any]:
     """``domino evaluate`` for a PPO run: its last checkpoint on ``split`` (every setting); the same keys as
     ``domino.training.loop.evaluate_run`` (``pred_error`` is None: there is no world model)."""
-    from domino.training.loop import RunDirError
-
     run_dir = Path(run_dir)
     cfg = load_ppo_config(run_dir)
     if split not in ("test", "train"):
@@ -1097,6 +1108,7 @@ def evaluate_ppo_run(run_dir: str | Path, split: str = "test", episodes: int | N
     n = episodes if episodes is not None else cfg.eval.episodes_per_setting
     if n < 1:
         raise RunDirError(f"--episodes must be >= 1, got {n}")
+    C.check_device(cfg.device)
     torch.set_num_threads(cfg.torch_threads)
     encoder = _rebuild_encoder(cfg, ckpt.get("encoder"))
     from domino.training.rollout import evaluation_settings, make_envs
