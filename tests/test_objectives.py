@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 
 from domino.objectives import (
     context_cka,
-    decomposed_nce_loss,
     decomposed_nce_parts,
     gaussian_nll,
     info_nce,
@@ -24,6 +23,7 @@ from domino.objectives import (
     segment_mean,
 )
 from domino.objectives.dependence import gaussian_gram, hsic
+from nce_reference import decomposed_nce_loss
 
 
 def _brute_info_nce(q, k, neg, temperature, normalize):

@@ -40,7 +40,7 @@ def _trainer(seed: int = 0, **kw) -> Trainer:
 
 
 def _pairs(trainer: Trainer, store: TrajectoryStore, seed: int = 0):
-    lengths, _ = trainer._offsets(store)
+    lengths, _ = trainer.window_offsets(store)
     cfg = trainer.config
     ep, t = sample_pair_windows(lengths, cfg.ria_pairs, cfg.ria_group, cfg.history, np.random.default_rng(seed))
     return WindowSampler(store, cfg.history, cfg.future, np.random.default_rng(0)).gather(ep, t)

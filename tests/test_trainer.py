@@ -107,7 +107,7 @@ def test_multiple_choice_trains_only_assigned_head() -> None:
     assert all(float(out_w.grad[:, h].abs().sum()) > 0 for h in range(3))
     assert not torch.equal(before, out_w.detach())
     # the epoch's assignment: one head per 5-step segment
-    head = tr._head_of_window(store)
+    head = tr.head_of_window(store)
     assert head.shape == (store.num_steps,)
     seg = head.view(len(store), -1, 5)  # T = 25 -> 5 segments per episode
     assert bool((seg == seg[..., :1]).all()) and int(head.max()) < 3
@@ -401,7 +401,7 @@ def test_batch_per_member_keeps_the_warm_up_and_skips_the_epoch_assignment(monke
     store = synthetic_store()
     shared, batch = _trainer("tmcl", seed=5), _trainer("tmcl", seed=5, head_assignment="batch_per_member")
     assert shared.train(store, epochs=2) == batch.train(store, epochs=2)  # warm-up: every head, either way
-    monkeypatch.setattr(batch, "_head_of_window", lambda store: (_ for _ in ()).throw(AssertionError("epoch pass")))
+    monkeypatch.setattr(batch, "head_of_window", lambda store: (_ for _ in ()).throw(AssertionError("epoch pass")))
     assert batch.train(store, epochs=1) != shared.train(store, epochs=1)
 
 

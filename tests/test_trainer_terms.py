@@ -14,7 +14,8 @@ import torch
 
 from domino.data import TrajectoryStore
 from domino.methods import model_config
-from domino.objectives import context_cka, decomposed_nce_loss
+from domino.objectives import context_cka
+from nce_reference import decomposed_nce_loss
 from domino.training.trainer import Trainer
 
 from toy_data import ACT, OBS, SPEC

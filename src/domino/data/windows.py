@@ -75,6 +75,11 @@ class WindowBatch:
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
+    def rows(self, index) -> "WindowBatch":
+        """The windows at ``index`` (a slice, index tensor or mask over the batch rows)."""
+        out = {f.name: getattr(self, f.name)[index] for f in fields(self)}
+        return WindowBatch(**out)
+
 
 @dataclass
 class ContrastiveBatch:

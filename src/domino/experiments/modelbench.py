@@ -48,14 +48,7 @@ from domino import config as C
 from domino.data.processing import model_target, next_obs_from_target
 from domino.data.store import Episode, TrajectoryStore, confounder_vector
 from domino.data.windows import ContrastiveSampler, WindowSampler
-from domino.objectives import (
-    decomposed_nce_parts,
-    gaussian_nll,
-    info_nce,
-    multiple_choice_loss,
-    segment_head_assignment,
-    segment_mean,
-)
+from domino.objectives import gaussian_nll
 from domino.utils import atomic_write_bytes, atomic_write_text
 
 KS: tuple[int, ...] = (5, 15, 30)  # open-loop horizons (the presets' planning horizons)
@@ -224,7 +217,7 @@ def load_or_generate(spec: DataSpec, cache_dir: str | os.PathLike, log: Callable
 
 def run_buffer(run_dir: str | os.PathLike) -> tuple[C.RunConfig, Path]:
     """(config, buffer dir) of a run directory made by `domino train`; RunDirError if it is not one."""
-    from domino.runs import BUFFER, RunDirError, load_run_config
+    from domino.training.loop import BUFFER, RunDirError, load_run_config
 
     cfg = load_run_config(Path(run_dir))  # RunDirError: missing / not a run directory / corrupt
     buffer = Path(run_dir) / BUFFER
@@ -559,114 +552,52 @@ def centroid_accuracy(x: np.ndarray, env: np.ndarray) -> tuple[float, float]:
 # ----------------------------------------------------------------------------------------------
 # encoder gradient norm per loss term
 # ----------------------------------------------------------------------------------------------
-def _segment_heads(trainer, store: TrajectoryStore) -> torch.Tensor:
-    """[W] the T-MCL head of each window's segment (argmin of the segment's mean NLL), like the trainer."""
-    _, nll = window_scores(trainer, store)
-    lengths, offsets = _offsets(store)
-    L = trainer.config.segment_length
-    seg_per_ep = (lengths + L - 1) // L
-    seg_offset = np.concatenate([[0], np.cumsum(seg_per_ep)]).astype(np.int64)
-    episode, t = _window_index(store)
-    seg = torch.from_numpy(seg_offset[episode] + t // L).to(nll.device)
-    return segment_head_assignment(segment_mean(nll, seg, int(seg_offset[-1])))[seg]
-
-
 def encoder_grad_norms(trainer, store: TrajectoryStore, num_batches: int = 4, seed: int = 0) -> dict[str, float] | None:
     """L2 norm of ∂(term)/∂(encoder parameters) per loss term, mean over ``num_batches`` fixed batches.
 
-    Terms as weighted in the trainer's total: ``pred`` = E·L_pred (multiple-choice NLL with the head
-    assignment the next training call would use, per ``model.head_assignment``; uniform member weights
-    instead of bootstrap counts; positives per ``model.positive``, anchors per ``model.anchor_padding``),
-    ``backward`` = w_b·E·L_back (cadm), ``nce`` = w_nce·L_NCE, and for domino its parts ``nce_traj``
-    (−w·Σ_i I(c_i; T)) and ``nce_cross`` (+w·the cross penalty of ``model.cross_mi``: Σ_{i≠j} max(I(c_i; c_j), 0),
-    unclamped for paper, log K·Σ CKA for hsic; see ``decomposed_nce_parts``);
-    for ria ``ria_dist`` = w_d·E·(mean same-episode intervention distance, in the dynamics loss) and
-    ``ria_relation`` = w_r·(relational BCE, its own optimiser), on a pair batch drawn as the trainer draws it
-    (``Trainer._ria_pairs``) from this function's RNG. ``ratio_nce_pred`` = |∇nce| / |∇pred|. No optimiser step.
-    None without a learned encoder.
+    The terms are the trainer's own (``Trainer.loss_terms``), weighted as its step adds them: ``pred`` = E·L_pred
+    (multiple-choice NLL with the head assignment the next training call would use, per ``model.head_assignment``;
+    uniform member weights instead of bootstrap counts; positives per ``model.positive``, anchors per
+    ``model.anchor_padding``), ``backward`` = w_b·E·L_back (cadm), ``nce`` = w_nce·L_NCE, and for domino its parts
+    ``nce_traj`` (−w·Σ_i I(c_i; T)) and ``nce_cross`` (+w·the cross penalty of ``model.cross_mi``); for ria
+    ``ria_dist`` = w_d·E·(mean same-episode intervention distance, in the dynamics loss) and ``ria_relation`` =
+    w_r·(relational BCE, its own optimiser), on a pair batch drawn as the trainer draws it (``Trainer.pair_batch``)
+    from this function's RNG. ``ratio_nce_pred`` = |∇nce| / |∇pred|. No optimiser step. None without a learned
+    encoder.
     """
-    cfg, wm, spec = trainer.config, trainer.world_model, trainer.model_spec
+    cfg, wm = trainer.config, trainer.world_model
     if wm.encoder is None:
         return None
     params = [p for p in wm.encoder.parameters() if p.requires_grad]
     if not params:
         return None
-    E, H = cfg.ensemble_size, cfg.num_heads
     rng = np.random.default_rng(seed)
     sampler = WindowSampler(store, cfg.history, cfg.future, rng, trainer.device)
     contrastive = None
     if cfg.nce != "none" and len(store.env_keys()) >= 2:
-        kw = {"positive": cfg.positive} if hasattr(cfg, "positive") else {}  # the trainer's positive draw
-        contrastive = ContrastiveSampler(store, cfg.history, cfg.num_negatives, rng, trainer.device, **kw)
-    per_member = getattr(cfg, "head_assignment", "epoch_shared") == "batch_per_member"
-    assigned = H > 1 and trainer.train_calls > 0  # the next train() call is not the warm-up
-    head_of_window = _segment_heads(trainer, store) if assigned and not per_member else None
-    lengths, offsets = _offsets(store)
-    lengths_t, offsets_t = torch.from_numpy(lengths).to(trainer.device), torch.from_numpy(offsets).to(trainer.device)
+        contrastive = ContrastiveSampler(store, cfg.history, cfg.num_negatives, rng, trainer.device,
+                                         positive=cfg.positive)
+    assigned = cfg.num_heads > 1 and trainer.train_calls > 0  # the next train() call is not the warm-up
+    per_member = assigned and cfg.head_assignment == "batch_per_member"
     was = wm.training
     wm.train()
+    head_of_window = trainer.head_of_window(store) if assigned and not per_member else None
+    lengths, offsets = trainer.window_offsets(store)
+    lengths_t, offsets_t = torch.from_numpy(lengths).to(trainer.device), torch.from_numpy(offsets).to(trainer.device)
     sums: dict[str, float] = {}
     for _ in range(num_batches):
         batch = sampler.sample(cfg.batch_size)
-        terms: dict[str, torch.Tensor] = {}
-        query = wm.encode_heads(batch.history)  # [B, Nh, Dh]
-        ctx = query.flatten(-2)
-        weight = batch.future_mask[None].expand(E, -1, -1)  # [E, B, Hf]
-        row_w = (weight / weight.sum((1, 2), keepdim=True).clamp_min(1e-12)).reshape(-1)
-        ex = lambda x: x.unsqueeze(0).expand(E, -1, -1, -1)  # noqa: E731
-        target = wm.target_norm(model_target(batch.obs, batch.next_obs, spec))
-        mean, logvar = wm.forward_normalised(ex(batch.obs), ex(batch.act), ctx, None)
-        nll = gaussian_nll(mean, logvar, ex(target).unsqueeze(-2).expand_as(mean))  # [E, B, Hf, H]
-        assign = None
-        if head_of_window is not None:
-            j = torch.minimum(batch.t[:, None] + torch.arange(cfg.future, device=trainer.device),
-                              lengths_t[batch.episode][:, None] - 1)
-            assign = head_of_window[offsets_t[batch.episode][:, None] + j].unsqueeze(0).expand(E, -1, -1).reshape(-1)
-        elif assigned and per_member:  # T-MCL's per-member choice on the batch's segments, as the trainer does
-            from domino.objectives.heads import member_segment_assignment
-
-            B, Hf = batch.obs.shape[:2]
-            step = batch.t[:, None] + torch.arange(Hf, device=batch.t.device)
-            per_ep = int(batch.t.max()) // cfg.segment_length + Hf // cfg.segment_length + 2
-            seg = (batch.episode[:, None] * per_ep + step // cfg.segment_length).reshape(-1)
-            assign = member_segment_assignment(nll.detach().reshape(E, B * Hf, H), seg, weight.reshape(E, -1)).reshape(-1)
-        terms["pred"] = E * multiple_choice_loss(nll.reshape(-1, H), assign, row_w)
-        if wm.backward_model is not None and cfg.backward_weight > 0:
-            b_target = wm.back_target_norm(model_target(batch.next_obs, batch.obs, spec))
-            b_mean, b_logvar = wm.backward_normalised(ex(batch.next_obs), ex(batch.act), ctx)
-            b_nll = gaussian_nll(b_mean, b_logvar, ex(b_target))
-            terms["backward"] = cfg.backward_weight * E * multiple_choice_loss(b_nll.reshape(-1, 1), None, row_w)
-        episode_np, t_np = batch.episode.cpu().numpy(), batch.t.cpu().numpy()
-        if contrastive is not None and getattr(cfg, "anchor_padding", "pad") == "full":  # full-history anchors only
-            keep = t_np >= cfg.history
-            episode_np, t_np = episode_np[keep], t_np[keep]
-            query = query[torch.from_numpy(keep).to(query.device)]
-        if contrastive is not None and len(t_np):
-            cb = contrastive.sample_for(episode_np, t_np)
-            with torch.no_grad():
-                pos = wm.encode_heads(cb.positive, key=True)
-                neg = wm.encode_heads(cb.negatives, key=True)  # [B, K-1, Nh, Dh]
-            K = neg.shape[1] + 1
-            w = cfg.nce_weight
-            if cfg.nce == "decomposed":
-                parts = decomposed_nce_parts(query, pos, neg, cfg.tau_traj, cfg.tau_cross, cfg.cross_mi)
-                terms["nce_traj"] = -w * parts["traj"]
-                terms["nce"] = terms["nce_traj"]
-                if query.shape[1] > 1:
-                    terms["nce_cross"] = w * parts["penalty"]
-                    terms["nce"] = terms["nce_traj"] + terms["nce_cross"]
-            else:
-                terms["nce"] = w * (info_nce(query[:, 0], pos[:, 0], neg[:, :, 0], cfg.tau_traj) - math.log(K))
-        if getattr(cfg, "uses_relation", False) and wm.relation is not None:
-            from domino.objectives.ria import ria_terms, sample_pair_windows
-
-            if cfg.ria_group == 0:  # the first rows of the (uniform) prediction batch
-                pairs = trainer._rows(batch, slice(0, cfg.ria_pairs))
-            else:
-                pairs = sampler.gather(*sample_pair_windows(lengths, cfg.ria_pairs, cfg.ria_group, cfg.history, rng))
-            rt = ria_terms(wm, pairs, pairs.episode, cfg)
-            terms["ria_dist"] = cfg.ria_dist_weight * E * rt["dist"]
-            terms["ria_relation"] = cfg.ria_relation_weight * rt["relation"]
+        step_index, _ = trainer.window_index(batch, lengths_t, offsets_t)
+        heads = None if head_of_window is None else head_of_window[step_index]
+        pairs = trainer.pair_batch(sampler, lengths, batch, rng) if cfg.uses_relation else None
+        boot = torch.ones(cfg.ensemble_size, len(batch), device=trainer.device)
+        lt = trainer.loss_terms(batch, boot, heads, contrastive, batch_heads=per_member, pairs=pairs)
+        terms = {"pred": lt.dynamics["pred"], **{k: lt.dynamics[k] for k in ("backward", "nce", "ria_dist")
+                                                  if k in lt.dynamics}, **lt.parts}
+        if cfg.backward_weight == 0:
+            terms.pop("backward", None)
+        if lt.relation is not None:
+            terms["ria_relation"] = lt.relation
         for name, term in terms.items():
             grads = torch.autograd.grad(term, params, retain_graph=True, allow_unused=True)
             norm = math.sqrt(sum(float(g.double().square().sum()) for g in grads if g is not None))
@@ -762,8 +693,6 @@ def parse_seeds(text: str) -> list[int]:
         try:
             if "-" in part[1:]:
                 lo, hi = part.split("-", 1) if not part.startswith("-") else (part, part)
-                if int(hi) < int(lo):
-                    raise ValueError
                 seeds += list(range(int(lo), int(hi) + 1))
             else:
                 seeds.append(int(part))
@@ -771,19 +700,17 @@ def parse_seeds(text: str) -> list[int]:
             raise ValueError(f"malformed --seeds {text!r}; expected e.g. 0-2 or 0,1,2") from None
     if not seeds:
         raise ValueError(f"--seeds {text!r} names no seed")
-    if min(seeds) < 0:
-        raise ValueError(f"malformed --seeds {text!r}: seeds are >= 0")
     return sorted(dict.fromkeys(seeds))
 
 
 def parse_methods(text: str | Sequence[str]) -> list[str]:
-    from domino.config import closest
     from domino.methods import METHODS
 
     items = [m.strip() for m in (text.split(",") if isinstance(text, str) else text) if m.strip()]
-    if not items:
-        raise ValueError(f"no method given for modelbench; valid: {', '.join(METHODS)}")
-    return list(dict.fromkeys(closest(m, tuple(METHODS), "method") for m in items))  # case-insensitive
+    bad = [m for m in items if m not in METHODS]
+    if bad or not items:
+        raise ValueError(f"unknown method(s) {', '.join(bad) or '(none)'} for modelbench; valid: {', '.join(METHODS)}")
+    return list(dict.fromkeys(items))
 
 
 def default_methods() -> list[str]:

@@ -42,6 +42,16 @@ def _improved(best: float, new: float, threshold: float) -> bool:
     return best - new > threshold * abs(best)
 
 
+@dataclasses.dataclass
+class LossTerms:
+    """One gradient step's objective (``Trainer.loss_terms``): weighted terms with graph, and the logged values."""
+
+    dynamics: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # summed, in order, for Adam 1
+    relation: torch.Tensor | None = None  # ria: the relational term (Adam 2)
+    parts: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # decomposed NCE's two parts
+    log: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # detached, the metrics keys
+
+
 class Trainer:
     """Owns a WorldModel, its Adam optimiser and its sampling RNG; ``train`` runs one iteration's epochs."""
 
@@ -86,7 +96,7 @@ class Trainer:
 
     # ---- data helpers ------------------------------------------------------------------------
     @staticmethod
-    def _offsets(store: TrajectoryStore) -> tuple[np.ndarray, np.ndarray]:
+    def window_offsets(store: TrajectoryStore) -> tuple[np.ndarray, np.ndarray]:
         """(lengths [n_ep], window offsets [n_ep + 1]) of the store's flattened (episode, t) windows."""
         lengths = np.array([ep.act.shape[0] for ep in store.episodes], dtype=np.int64)
         return lengths, np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
@@ -94,7 +104,7 @@ class Trainer:
     def _all_windows(self, store: TrajectoryStore, future: int = 1) -> Iterator[WindowBatch]:
         """Every (episode, t) window of the store in order, in chunks (deterministic)."""
         sampler = WindowSampler(store, self.config.history, future, np.random.default_rng(0), self.device)
-        lengths, _ = self._offsets(store)
+        lengths, _ = self.window_offsets(store)
         episode = np.repeat(np.arange(len(lengths)), lengths)
         t = np.concatenate([np.arange(n) for n in lengths]) if len(lengths) else np.zeros(0, np.int64)
         for i in range(0, len(t), _EVAL_CHUNK):
@@ -114,7 +124,7 @@ class Trainer:
                     f"confounders; the store has confounder names {sorted(names)}"
                 )
             table = np.stack([confounder_vector(ep.confounders) for ep in store.episodes])  # [n_ep, k]
-            lengths, _ = self._offsets(store)
+            lengths, _ = self.window_offsets(store)
             conf = torch.from_numpy(np.repeat(table, lengths, axis=0)).to(self.device)
         self.world_model.fit_normalizers(obs, act, nxt, nxt - obs, conf)
 
@@ -152,9 +162,9 @@ class Trainer:
         return torch.cat(out)
 
     @torch.no_grad()
-    def _head_of_window(self, store: TrajectoryStore) -> torch.Tensor:
+    def head_of_window(self, store: TrajectoryStore) -> torch.Tensor:
         """[W] long: the head assigned to each window's 10-step segment (T-MCL multiple choice)."""
-        lengths, offsets = self._offsets(store)
+        lengths, offsets = self.window_offsets(store)
         scores = self._per_head_scores(store, "nll")  # [W, H]
         L = self.config.segment_length
         seg_per_ep = (lengths + L - 1) // L
@@ -188,7 +198,7 @@ class Trainer:
         if cfg.holdout_fraction > 0:
             store, holdout = self._holdout_split(store)
         self._fit_normalizers(store)
-        lengths, offsets = self._offsets(store)
+        lengths, offsets = self.window_offsets(store)
         sampler = WindowSampler(store, cfg.history, cfg.future, self.rng, self.device)
         contrastive = None
         if cfg.nce != "none" and len(store.env_keys()) >= 2:
@@ -206,20 +216,16 @@ class Trainer:
         for _ in range(epochs):
             head_of_window = None
             if cfg.num_heads > 1 and not warmup and not per_member:
-                head_of_window = self._head_of_window(store)  # [W]
+                head_of_window = self.head_of_window(store)  # [W]
             stats_before = dict(contrastive.stats) if contrastive is not None else {}
             sums: dict[str, torch.Tensor] = {}
             n_batches = 0
             for batch in sampler.epoch(cfg.batch_size):
                 if cfg.max_batches_per_epoch and n_batches >= cfg.max_batches_per_epoch:
                     break
-                # window index of every future step (t + j, clipped at the episode end) -> [B, Hf]
-                j = batch.t[:, None] + torch.arange(cfg.future, device=self.device)
-                j = torch.minimum(j, lengths_t[batch.episode][:, None] - 1)
-                step_index = offsets_t[batch.episode][:, None] + j  # [B, Hf]
-                window_index = offsets_t[batch.episode] + batch.t  # [B]
+                step_index, window_index = self.window_index(batch, lengths_t, offsets_t)
                 heads = None if head_of_window is None else head_of_window[step_index]
-                pairs = self._ria_pairs(sampler, lengths, batch) if cfg.uses_relation else None
+                pairs = self.pair_batch(sampler, lengths, batch) if cfg.uses_relation else None
                 terms = self._step(batch, boot[:, window_index], heads, contrastive, batch_heads=per_member, pairs=pairs)
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + v
@@ -294,7 +300,7 @@ class Trainer:
         wm.train(was_training)
         if scores.shape[1] == 1 or warmup:
             return float(scores.mean())
-        lengths, offsets = self._offsets(store)
+        lengths, offsets = self.window_offsets(store)
         L = self.config.segment_length
         seg_offset = np.concatenate([[0], np.cumsum((lengths + L - 1) // L)]).astype(np.int64)
         episode = np.repeat(np.arange(len(lengths)), lengths)
@@ -302,27 +308,31 @@ class Trainer:
         head = segment_head_assignment(segment_mean(scores, seg, int(seg_offset[-1])))[seg]  # [W]
         return float(scores.gather(1, head[:, None]).mean())
 
-    def _ria_pairs(self, sampler: WindowSampler, lengths: np.ndarray, batch: WindowBatch) -> WindowBatch:
-        """RIA's pair batch (``sample_pair_windows``: ``ria_pairs`` windows, ``ria_group`` per episode, drawn from
-        the trainer's RNG and the episodes' lengths only), or with ``ria_group: 0`` the first ``ria_pairs`` rows
-        of the prediction batch (the release: uniform windows, same-episode pairs only by chance)."""
-        cfg = self.config
-        if cfg.ria_group == 0:
-            return self._rows(batch, slice(0, cfg.ria_pairs))
-        episode, t = sample_pair_windows(lengths, cfg.ria_pairs, cfg.ria_group, cfg.history, self.rng)
-        return sampler.gather(episode, t)
-
-    @staticmethod
-    def _rows(batch: WindowBatch, index) -> WindowBatch:
-        h = batch.history[index]
-        return WindowBatch(h, batch.obs[index], batch.act[index], batch.next_obs[index], batch.future_mask[index],
-                           batch.env_index[index], batch.episode[index], batch.t[index])
-
     def _weights(self) -> dict[str, torch.Tensor]:
         """A copy of the world model's state_dict (weights, momentum encoder, normalisers)."""
         return {k: v.detach().clone() for k, v in self.world_model.state_dict().items()}
 
-    def _step(
+    def window_index(self, batch: WindowBatch, lengths: torch.Tensor, offsets: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(store window index of every future step t + j, clipped at the episode end [B, Hf], of each row's t [B])
+        from the store's episode ``lengths`` and window ``offsets`` (``window_offsets``, as tensors)."""
+        j = batch.t[:, None] + torch.arange(self.config.future, device=self.device)
+        j = torch.minimum(j, lengths[batch.episode][:, None] - 1)
+        return offsets[batch.episode][:, None] + j, offsets[batch.episode] + batch.t
+
+    def pair_batch(self, sampler: WindowSampler, lengths: np.ndarray, batch: WindowBatch,
+                   rng: np.random.Generator | None = None) -> WindowBatch:
+        """RIA's pair batch (``sample_pair_windows``: ``ria_pairs`` windows, ``ria_group`` per episode, drawn from
+        ``rng`` (default: the trainer's) and the episodes' lengths only), or with ``ria_group: 0`` the first
+        ``ria_pairs`` rows of the prediction batch (the release: uniform windows, same-episode pairs only by chance)."""
+        cfg = self.config
+        if cfg.ria_group == 0:
+            return batch.rows(slice(0, cfg.ria_pairs))
+        episode, t = sample_pair_windows(lengths, cfg.ria_pairs, cfg.ria_group, cfg.history,
+                                         self.rng if rng is None else rng)
+        return sampler.gather(episode, t)
+
+    def loss_terms(
         self,
         batch: WindowBatch,
         boot: torch.Tensor,  # [E, B] bootstrap counts of the batch's windows
@@ -330,28 +340,52 @@ class Trainer:
         contrastive: ContrastiveSampler | None,
         batch_heads: bool = False,
         pairs: WindowBatch | None = None,
-    ) -> dict[str, torch.Tensor]:
-        """One Adam step on L_pred (+ backward) + weight decay + log-variance bound + L_NCE.
+    ) -> LossTerms:
+        """Every term of one gradient step's objective on ``batch`` (with graph), weighted as the step adds them.
 
-        ``pairs`` (ria; ``_ria_pairs``): the pair batch of the RIA terms (``domino.objectives.ria.ria_terms``,
-        labelled by episode only): ``ria_dist_weight`` · E · (mean same-episode intervention distance) joins the
-        dynamics loss (Adam 1: models + encoder); ``ria_relation_weight`` · relational BCE is stepped by Adam 2
-        (encoder + relational head) from the same weights, after Adam 1 (both gradients are taken first).
+        ``dynamics`` (in the order the step sums them; Adam 1 steps their sum): ``pred`` = E·L_pred (multiple-choice
+        NLL; members' losses summed, PETS), ``backward`` = w_b·E·L_back (cadm), ``weight_decay``, ``logvar_bound`` =
+        coef·bound, ``nce`` = w·L_NCE, ``ria_dist`` = w_d·E·(mean same-episode intervention distance).
+        ``relation`` = w_r·(relational BCE) (ria: Adam 2, encoder + relational head). ``parts``: ``nce_traj`` =
+        −w·Σ_i I(c_i; T) and ``nce_cross`` = +w·(the cross penalty of ``model.cross_mi``) of decomposed NCE.
+        ``log``: the detached values the metrics record (``loss_pred``, ``loss_nce``, ...).
 
-        ``batch_heads`` (``head_assignment: batch_per_member``; ``heads`` is ignored): every member picks, per
-        segment (episode, (t + j) // segment_length) present in the batch, its own lowest-NLL head from this
-        batch's detached NLL (rows weighted by bootstrap count x validity). ``anchor_padding: full``: the NCE
-        term is the mean over the batch rows with t >= history only (no separate anchors are drawn; a batch
-        without such rows adds 0).
+        ``pairs`` (ria; ``pair_batch``): the pair batch of the RIA terms (``domino.objectives.ria.ria_terms``,
+        labelled by episode only). ``batch_heads`` (``head_assignment: batch_per_member``; ``heads`` is ignored):
+        every member picks, per segment (episode, (t + j) // segment_length) present in the batch, its own
+        lowest-NLL head from this batch's detached NLL (rows weighted by bootstrap count x validity).
+        ``anchor_padding: full``: the NCE term is the mean over the batch rows with t >= history only (no separate
+        anchors are drawn; a batch without such rows adds 0).
         """
-        cfg, wm, spec = self.config, self.world_model, self.model_spec
-        E, H = cfg.ensemble_size, cfg.num_heads
-        B, Hf = batch.obs.shape[:2]
-        terms: dict[str, torch.Tensor] = {}
+        cfg, wm = self.config, self.world_model
+        E = cfg.ensemble_size
+        out = LossTerms()
         query = wm.encode_heads(batch.history) if wm.context_size > 0 else None  # [B, Nh, Dh]
         ctx = None if query is None else query.flatten(-2)  # [B, C]
         weight = boot[:, :, None] * batch.future_mask[None]  # [E, B, Hf]
         row_w = (weight / weight.sum((1, 2), keepdim=True).clamp_min(1e-12)).reshape(-1)  # each member sums to 1
+        self._prediction_terms(out, batch, ctx, weight, row_w, heads, batch_heads)
+        if contrastive is not None and query is not None:
+            self._nce_terms(out, batch, query, contrastive)
+        if pairs is not None and wm.relation is not None and len(pairs) < 2:  # ria_group 0, a 1-row last batch
+            zero = out.dynamics["pred"].new_zeros(())
+            out.log.update({k: zero for k in ("loss_ria_dist", "loss_ria_relation", "ria_weight_mean",
+                                              "ria_same_fraction")})
+            pairs = None
+        if pairs is not None and wm.relation is not None:
+            rt = ria_terms(wm, pairs, pairs.episode, cfg)
+            out.dynamics["ria_dist"] = cfg.ria_dist_weight * E * rt["dist"]
+            out.relation = cfg.ria_relation_weight * rt["relation"]
+            out.log.update(loss_ria_dist=rt["dist"].detach(), loss_ria_relation=rt["relation"].detach(),
+                           ria_weight_mean=rt["weight_mean"].detach(), ria_same_fraction=rt["same_fraction"].detach())
+        return out
+
+    def _prediction_terms(self, out: LossTerms, batch: WindowBatch, ctx: torch.Tensor | None, weight: torch.Tensor,
+                          row_w: torch.Tensor, heads: torch.Tensor | None, batch_heads: bool) -> None:
+        """``pred``, ``backward``, ``weight_decay`` and ``logvar_bound`` of ``loss_terms``."""
+        cfg, wm, spec = self.config, self.world_model, self.model_spec
+        E, H = cfg.ensemble_size, cfg.num_heads
+        B, Hf = batch.obs.shape[:2]
 
         def expand(x: torch.Tensor) -> torch.Tensor:
             return x.unsqueeze(0).expand(E, -1, -1, -1)  # [B, Hf, d] -> [E, B, Hf, d]
@@ -373,8 +407,8 @@ class Trainer:
             assign = (heads if heads.ndim == 3 else heads.unsqueeze(0).expand(E, -1, -1)).reshape(-1)
         # multiple_choice_loss is the weighted mean over rows; rows of member e weigh 1/E in total -> mean over members
         loss_pred = multiple_choice_loss(nll.reshape(-1, H), assign, row_w)
-        total = E * loss_pred  # PETS: members' losses are summed
-        terms["loss_pred"] = loss_pred.detach()
+        out.dynamics["pred"] = E * loss_pred  # PETS: members' losses are summed
+        out.log["loss_pred"] = loss_pred.detach()
         wd = wm.forward_model.weight_decay_loss(cfg.weight_decay)
         bound = wm.forward_model.logvar_bound_loss()
         if wm.backward_model is not None:
@@ -382,59 +416,75 @@ class Trainer:
             b_mean, b_logvar = wm.backward_normalised(nxt, act, ctx)  # [E, B, Hf, o]
             b_nll = gaussian_nll(b_mean, b_logvar, expand(b_target))  # [E, B, Hf]
             loss_back = multiple_choice_loss(b_nll.reshape(-1, 1), None, row_w)
-            total = total + cfg.backward_weight * E * loss_back
-            terms["loss_backward"] = loss_back.detach()
+            out.dynamics["backward"] = cfg.backward_weight * E * loss_back
+            out.log["loss_backward"] = loss_back.detach()
             wd = wd + wm.backward_model.weight_decay_loss(cfg.weight_decay)
             bound = bound + wm.backward_model.logvar_bound_loss()
-        total = total + wd + cfg.logvar_bound_coef * bound
-        terms["loss_weight_decay"] = wd.detach()
-        terms["loss_logvar_bound"] = bound.detach()
-        if contrastive is not None and query is not None:
-            episode_np, t_np = batch.episode.cpu().numpy(), batch.t.cpu().numpy()
-            if cfg.anchor_padding == "full":  # NCE anchors: only the rows whose history window is full
-                keep = t_np >= cfg.history
-                episode_np, t_np = episode_np[keep], t_np[keep]
-                query = query[torch.from_numpy(keep).to(query.device)]
-            if query.shape[0] == 0:
-                empty = ("nce_bound_traj", "nce_cross", "loss_nce") if cfg.nce == "decomposed" else ("nce_bound_traj", "loss_nce")
-                empty += ("cross_dependence",) if cfg.nce == "decomposed" and cfg.cross_mi == "hsic" else ()
-                terms.update({k: total.new_zeros(()) for k in empty})
-                contrastive = None  # nothing to contrast in this batch
-        if contrastive is not None and query is not None:
-            cb = contrastive.sample_for(episode_np, t_np)
-            with torch.no_grad():
-                pos = wm.encode_heads(cb.positive, key=True)  # [B, Nh, Dh]
-                neg = wm.encode_heads(cb.negatives, key=True)  # [B, K-1, Nh, Dh]
-            K = neg.shape[1] + 1
-            if cfg.nce == "decomposed":
-                parts = decomposed_nce_parts(query, pos, neg, cfg.tau_traj, cfg.tau_cross, cfg.cross_mi)
-                loss_nce = parts["penalty"] - parts["traj"]
-                terms["nce_bound_traj"], terms["nce_cross"] = parts["traj"].detach(), parts["mi_cross"]
-                if "dependence" in parts:
-                    terms["cross_dependence"] = parts["dependence"]
-            else:  # infonce on the one entangled context
-                ce = info_nce(query[:, 0], pos[:, 0], neg[:, :, 0], cfg.tau_traj)
-                loss_nce = ce - math.log(K)  # = -I_NCE, like the decomposed loss with N = 1
-                terms["nce_bound_traj"] = info_nce_bound(ce.detach(), K)
-            total = total + cfg.nce_weight * loss_nce
-            terms["loss_nce"] = loss_nce.detach()
+        out.dynamics["weight_decay"] = wd
+        out.dynamics["logvar_bound"] = cfg.logvar_bound_coef * bound
+        out.log["loss_weight_decay"] = wd.detach()
+        out.log["loss_logvar_bound"] = bound.detach()
+
+    def _nce_terms(self, out: LossTerms, batch: WindowBatch, query: torch.Tensor,
+                   contrastive: ContrastiveSampler) -> None:
+        """``nce`` (and its decomposed ``parts``) of ``loss_terms``: positives and negatives by environment."""
+        cfg, wm = self.config, self.world_model
+        episode_np, t_np = batch.episode.cpu().numpy(), batch.t.cpu().numpy()
+        if cfg.anchor_padding == "full":  # NCE anchors: only the rows whose history window is full
+            keep = t_np >= cfg.history
+            episode_np, t_np = episode_np[keep], t_np[keep]
+            query = query[torch.from_numpy(keep).to(query.device)]
+        if query.shape[0] == 0:  # nothing to contrast in this batch
+            empty = ("nce_bound_traj", "nce_cross", "loss_nce") if cfg.nce == "decomposed" else ("nce_bound_traj", "loss_nce")
+            empty += ("cross_dependence",) if cfg.nce == "decomposed" and cfg.cross_mi == "hsic" else ()
+            zero = out.dynamics["pred"].new_zeros(())
+            out.log.update({k: zero for k in empty})
+            return
+        cb = contrastive.sample_for(episode_np, t_np)
+        with torch.no_grad():
+            pos = wm.encode_heads(cb.positive, key=True)  # [B, Nh, Dh]
+            neg = wm.encode_heads(cb.negatives, key=True)  # [B, K-1, Nh, Dh]
+        K = neg.shape[1] + 1
+        if cfg.nce == "decomposed":
+            parts = decomposed_nce_parts(query, pos, neg, cfg.tau_traj, cfg.tau_cross, cfg.cross_mi)
+            loss_nce = parts["penalty"] - parts["traj"]
+            out.parts["nce_traj"] = -cfg.nce_weight * parts["traj"]
+            if query.shape[1] > 1:
+                out.parts["nce_cross"] = cfg.nce_weight * parts["penalty"]
+            out.log["nce_bound_traj"], out.log["nce_cross"] = parts["traj"].detach(), parts["mi_cross"]
+            if "dependence" in parts:
+                out.log["cross_dependence"] = parts["dependence"]
+        else:  # infonce on the one entangled context
+            ce = info_nce(query[:, 0], pos[:, 0], neg[:, :, 0], cfg.tau_traj)
+            loss_nce = ce - math.log(K)  # = -I_NCE, like the decomposed loss with N = 1
+            out.log["nce_bound_traj"] = info_nce_bound(ce.detach(), K)
+        out.dynamics["nce"] = cfg.nce_weight * loss_nce
+        out.log["loss_nce"] = loss_nce.detach()
+
+    def _step(
+        self,
+        batch: WindowBatch,
+        boot: torch.Tensor,
+        heads: torch.Tensor | None,
+        contrastive: ContrastiveSampler | None,
+        batch_heads: bool = False,
+        pairs: WindowBatch | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """One gradient step on ``loss_terms``: Adam 1 on the sum of the dynamics terms (models + encoder); for ria
+        Adam 2 on the relational term (encoder + relational head) from the same weights, after Adam 1 (both
+        gradients are taken first). Returns the logged values and ``loss_total``."""
+        cfg, wm = self.config, self.world_model
+        terms = self.loss_terms(batch, boot, heads, contrastive, batch_heads, pairs)
+        total = None
+        for value in terms.dynamics.values():  # summed in order: the same float result as one expression
+            total = value if total is None else total + value
+        log = dict(terms.log)
         rel_grads = None
-        if pairs is not None and wm.relation is not None and len(pairs) < 2:  # ria_group 0, a 1-row last batch
-            terms.update({k: total.new_zeros(()) for k in
-                          ("loss_ria_dist", "loss_ria_relation", "ria_weight_mean", "ria_same_fraction")})
-            pairs = None
-        if pairs is not None and wm.relation is not None:
-            rt = ria_terms(wm, pairs, pairs.episode, cfg)
-            total = total + cfg.ria_dist_weight * E * rt["dist"]
-            loss_rel = cfg.ria_relation_weight * rt["relation"]
-            terms["loss_ria_dist"] = rt["dist"].detach()
-            terms["loss_ria_relation"] = rt["relation"].detach()
-            terms["ria_weight_mean"] = rt["weight_mean"].detach()
-            terms["ria_same_fraction"] = rt["same_fraction"].detach()
-            rel_grads = torch.autograd.grad(loss_rel, self.relation_params, retain_graph=True, allow_unused=True)
-            terms["loss_total"] = (total + loss_rel).detach()
+        if terms.relation is not None:
+            rel_grads = torch.autograd.grad(terms.relation, self.relation_params, retain_graph=True, allow_unused=True)
+            log["loss_total"] = (total + terms.relation).detach()
         else:
-            terms["loss_total"] = total.detach()
+            log["loss_total"] = total.detach()
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if cfg.grad_clip > 0:
@@ -451,7 +501,7 @@ class Trainer:
             self.relation_optimizer.zero_grad(set_to_none=True)
         wm.momentum_update()
         self.steps_done += 1
-        return terms
+        return log
 
     # ---- evaluation ----------------------------------------------------------------------------
     @torch.no_grad()
@@ -471,7 +521,7 @@ class Trainer:
         wm.train(was_training)
         if err.shape[1] == 1:
             return float(err.mean())
-        lengths, offsets = self._offsets(store)
+        lengths, offsets = self.window_offsets(store)
         csum = torch.cat([err.new_zeros(1, err.shape[1]), err.cumsum(0)])  # [W + 1, H]
         idx = np.arange(offsets[-1])
         start = offsets[np.repeat(np.arange(len(lengths)), lengths)]
