@@ -21,7 +21,8 @@ existing RUN_DIR is refused.
 (``TrajectoryOptimizerAgent`` + ``CEMOptimizer``, GaussianMLP E x 4 x 200) and of ours
 (``domino.planning.MPCAgent`` as ``domino.training.loop.make_agent`` builds it, vanilla E x 4 x 200, at
 B = 1 and B = 10 envs) at the same planner budget, plus ours at the ``paper-model`` preset's iCEM; fresh
-untrained models; median of ``--repeats`` planning calls after a warm-up. Prints a table, writes JSON.
+untrained models; after a warm-up the rows take turns for ``--repeats`` rounds (median per row; process CPU
+time beside wall time: the machine may be shared). Prints a table, writes JSON.
 
 Install (``mbrl`` 0.2.0 pins gymnasium==0.26.3 and hydra-core==1.0.3; this project pins gymnasium 1.4.0, so
 it lives in its own venv; see README "Peer row (mbrl-lib PETS)")::
@@ -496,17 +497,15 @@ def run(args: argparse.Namespace, log=print) -> list[dict]:
 # ---------------------------------------------------------------------------------------------------
 # --speed
 # ---------------------------------------------------------------------------------------------------
-def _median_ms(fn, repeats: int) -> tuple[float, list[float]]:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(1e3 * (time.perf_counter() - t0))
-    return statistics.median(times), times
+def _timed(fn) -> tuple[float, float]:
+    """(wall ms, process CPU ms) of one call."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return 1e3 * (time.perf_counter() - w0), 1e3 * (time.process_time() - c0)
 
 
 def _fake_transitions(obs_dim: int, act_dim: int, seed: int, n: int = 4096):
+    """O(1) states and steps (as HalfCheetah's) to fit both models' normalisers, as domino.bench.planning does."""
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(n, obs_dim))
     act = rng.uniform(-1, 1, size=(n, act_dim))
@@ -514,7 +513,12 @@ def _fake_transitions(obs_dim: int, act_dim: int, seed: int, n: int = 4096):
 
 
 def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
-    """Time per env step of mbrl's planner vs ours at the same planner budget; one torch thread, one process."""
+    """Time per env step of mbrl's planner vs ours at the same planner budget; one torch thread, one process.
+
+    Every row is warmed up once, then the rows take turns (``--repeats`` rounds, one planning call each per
+    round), so that load from other jobs on a shared machine falls on all rows alike; the median per row is
+    reported, with the process CPU time beside the wall time (1 thread: CPU time ~ wall time when unloaded).
+    """
     import torch
 
     import domino.envs  # noqa: F401
@@ -528,13 +532,29 @@ def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
     budget = {"population": args.population, "horizon": args.horizon, "iterations": args.cem_iterations,
               "elites": elites, "alpha": args.alpha, "particles": args.particles}
     model_size = {"ensemble_size": args.speed_ensemble_size, "num_layers": args.num_layers, "hid_size": args.hid_size}
-    rows = []
     probe = make_probe(env_id)
     obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
     obs0, _ = probe.reset(seed=args.seed)
+    obs0 = obs0.astype(np.float32)
     rng = np.random.default_rng(args.seed)
+    rows: list[dict[str, Any]] = []  # each with its "call" (one planning step of all its envs)
 
-    # -- ours: MPCAgent as loop.make_agent builds it (vanilla E x 4 x 200 as paper-model), B = 1 and 10
+    # -- mbrl: TrajectoryOptimizerAgent + CEMOptimizer on GaussianMLP E x 4 x 200, one env at a time
+    import mbrl.types
+
+    model = build_mbrl_model(env_id, obs_dim, act_dim, args.speed_ensemble_size, args.speed_ensemble_size,
+                             args.num_layers, args.hid_size)
+    o, a, n = _fake_transitions(obs_dim, act_dim, args.seed)
+    model.update_normalizer(mbrl.types.TransitionBatch(o, a, n, np.zeros(len(o)), np.zeros(len(o), bool),
+                                                       np.zeros(len(o), bool)))
+    model_env = build_model_env(probe, model, env_id, torch.Generator().manual_seed(args.seed))
+    theirs = build_mbrl_agent(model_env, probe.action_space.low, probe.action_space.high, args.population,
+                              args.horizon, args.cem_iterations, args.elite_ratio, args.alpha, args.particles)
+    theirs.reset()
+    rows.append({"planner": "mbrl-cem", "impl": "mbrl-lib", "num_envs": 1, "budget": dict(budget),
+                 "call": lambda: theirs.act(obs0)})
+
+    # -- ours: MPCAgent as loop.make_agent builds it (vanilla E x 4 x 200, as preset paper-model), B = 1 and 10
     def ours(planner: dict, label: str) -> None:
         overrides = {f"planner.{k}": v for k, v in planner.items()}
         overrides.update({"model.ensemble_size": args.speed_ensemble_size, "model.num_layers": args.num_layers,
@@ -548,39 +568,46 @@ def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
             agent = make_agent(cfg, trainer, b, args.seed)
             obs = (obs0[None] + 0.01 * rng.normal(size=(b, obs_dim))).astype(np.float32)
             agent.reset()
-            med, times = _median_ms(lambda: agent.act(obs), args.repeats)
-            rows.append({"planner": label, "impl": f"ours B={b}", "num_envs": b, "ms_per_act": round(med, 1),
-                         "ms_per_env_step": round(med / b, 1), "times_ms": [round(t, 1) for t in times],
-                         "budget": {**planner}})
-            log(f"{label:10s} ours B={b:<3d} {med / b:9.1f} ms per env step")
+            rows.append({"planner": label, "impl": f"ours B={b}", "num_envs": b, "budget": dict(planner),
+                         "call": lambda agent=agent, obs=obs: agent.act(obs)})
 
-    # -- mbrl: TrajectoryOptimizerAgent + CEMOptimizer on GaussianMLP E x 4 x 200, one env at a time
-    def theirs() -> None:
-        import mbrl.types
-
-        model = build_mbrl_model(env_id, obs_dim, act_dim, args.speed_ensemble_size, args.speed_ensemble_size,
-                                 args.num_layers, args.hid_size)
-        o, a, n = _fake_transitions(obs_dim, act_dim, args.seed)
-        model.update_normalizer(mbrl.types.TransitionBatch(o, a, n, np.zeros(len(o)), np.zeros(len(o), bool),
-                                                           np.zeros(len(o), bool)))
-        model_env = build_model_env(probe, model, env_id, torch.Generator().manual_seed(args.seed))
-        agent = build_mbrl_agent(model_env, probe.action_space.low, probe.action_space.high, args.population,
-                                 args.horizon, args.cem_iterations, args.elite_ratio, args.alpha, args.particles)
-        agent.reset()
-        med, times = _median_ms(lambda: agent.act(obs0.astype(np.float32)), args.repeats)
-        rows.append({"planner": "mbrl-cem", "impl": "mbrl-lib", "num_envs": 1, "ms_per_act": round(med, 1),
-                     "ms_per_env_step": round(med, 1), "times_ms": [round(t, 1) for t in times], "budget": budget})
-        log(f"{'mbrl-cem':10s} mbrl-lib    {med:9.1f} ms per env step")
-
-    theirs()
     ours({"kind": "cem", **budget, "execute": "mean"}, "mbrl-cem")
     ours(dict(PAPER_MODEL_PLANNER), "paper-model")
-    mbrl_ms = next(r["ms_per_env_step"] for r in rows if r["impl"] == "mbrl-lib")
     for r in rows:
-        r["speedup_vs_mbrl"] = round(mbrl_ms / r["ms_per_env_step"], 2) if r["ms_per_env_step"] else None
+        r["call"]()  # warm-up
+        r["wall_ms"], r["cpu_ms"] = [], []
+    for round_ in range(args.repeats):
+        for r in rows:
+            wall, cpu = _timed(r["call"])
+            r["wall_ms"].append(round(wall, 1))
+            r["cpu_ms"].append(round(cpu, 1))
+        log(f"round {round_ + 1}/{args.repeats}: " + ", ".join(
+            f"{r['planner']} {r['impl']} {r['wall_ms'][-1] / r['num_envs']:.0f}" for r in rows) + " ms per env step")
+    for r in rows:
+        del r["call"]
+        r["ms_per_env_step"] = round(statistics.median(r["wall_ms"]) / r["num_envs"], 1)
+        r["cpu_ms_per_env_step"] = round(statistics.median(r["cpu_ms"]) / r["num_envs"], 1)
+    ref = rows[0]
+    for r in rows:
+        r["speedup_vs_mbrl"] = round(ref["ms_per_env_step"] / r["ms_per_env_step"], 2)
+        r["cpu_speedup_vs_mbrl"] = round(ref["cpu_ms_per_env_step"] / r["cpu_ms_per_env_step"], 2)
     return {"env": env_id, "mbrl_version": mbrl_version(), "torch": torch.__version__, "torch_threads": 1,
-            "repeats": args.repeats, "seed": args.seed, "budget": budget, "model": model_size,
+            "repeats": args.repeats, "seed": args.seed, "budget": budget, "model": model_size, **source_state(),
             "rows": rows}
+
+
+def source_state() -> dict[str, Any]:
+    """The commit our side was timed at, and whether src/ had uncommitted changes (a shared work tree)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "src"], cwd=root, capture_output=True, text=True,
+                               timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return {"git_head": None, "src_dirty": None}
+    return {"git_head": head.stdout.strip() or None, "src_dirty": bool(dirty.stdout.strip()) if dirty.returncode == 0 else None}
 
 
 def make_probe(env_id: str):
@@ -594,9 +621,10 @@ def format_speed(result: Mapping[str, Any]) -> str:
     lines = [f"{result['env']}: planner budget CEM {b['population']} x {b['horizon']} x {b['iterations']}, "
              f"{b['elites']} elites, alpha {b['alpha']}, {b['particles']} particles; model "
              f"{m['ensemble_size']} x {m['num_layers']} x {m['hid_size']}; 1 torch thread; median of {result['repeats']}",
-             f"{'planner':12s} {'impl':12s} {'ms/env step':>12s} {'x vs mbrl':>10s}"]
+             f"{'planner':12s} {'impl':12s} {'ms/env step':>12s} {'x vs mbrl':>10s} {'CPU ms/step':>12s} {'CPU x':>7s}"]
     for r in result["rows"]:
-        lines.append(f"{r['planner']:12s} {r['impl']:12s} {r['ms_per_env_step']:12.1f} {r['speedup_vs_mbrl']:10.2f}")
+        lines.append(f"{r['planner']:12s} {r['impl']:12s} {r['ms_per_env_step']:12.1f} {r['speedup_vs_mbrl']:10.2f} "
+                     f"{r['cpu_ms_per_env_step']:12.1f} {r['cpu_speedup_vs_mbrl']:7.2f}")
     return "\n".join(lines)
 
 
