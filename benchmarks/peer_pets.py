@@ -24,18 +24,25 @@ B = 1 and B = 10 envs) at the same planner budget, plus ours at the ``paper-mode
 untrained models; after a warm-up the rows take turns for ``--repeats`` rounds (median per row; process CPU
 time beside wall time: the machine may be shared). Prints a table, writes JSON.
 
-Install (``mbrl`` 0.2.0 pins gymnasium==0.26.3 and hydra-core==1.0.3; this project pins gymnasium 1.4.0, so
-it lives in its own venv; see README "Peer row (mbrl-lib PETS)")::
+Install: not as an extra of this package. ``mbrl`` 0.2.0 (the latest; 0.1.x needs ``gym`` 0.17.2) requires
+gymnasium==0.26.3 against our pinned 1.4.0 (pip: ResolutionImpossible), and its hydra-core==1.0.3 (omegaconf
+2.0.6) installs but cannot be imported on Python 3.11 (``ValueError: mutable default ... for field
+override_dirname``; 1.0.7, 1.1.2 and 1.2.0 fail alike): hydra-core 1.3.0 is the nearest that imports. So it
+lives in its own venv, beside our pins (README "Peer row (mbrl-lib PETS)")::
 
-    python3 -m venv /work/peer-venv          # its pip 23.2 still accepts omegaconf 2.0.6's metadata
+    python3 -m venv /work/peer-venv
     /work/peer-venv/bin/pip install -c constraints.txt torch==2.13.0
     /work/peer-venv/bin/pip install -c constraints.txt -e .
     /work/peer-venv/bin/pip install --no-deps mbrl==0.2.0
-    /work/peer-venv/bin/pip install -c constraints.txt hydra-core==1.3.0 termcolor tqdm   # + omegaconf 2.3.1
+    /work/peer-venv/bin/pip install -c constraints.txt hydra-core==1.3.0 termcolor tqdm  # omegaconf 2.3.1, antlr4 4.9.3
 
-hydra-core 1.0.3 (mbrl's pin, with omegaconf 2.0.6) installs but cannot be imported on Python 3.11
-(``ValueError: mutable default ... for field override_dirname``; so do 1.0.7, 1.1.2 and 1.2.0): 1.3.0 is
-the first that imports, and mbrl.models / mbrl.planning / mbrl.util import and run with it and gymnasium 1.4.
+With that, mbrl.models, mbrl.planning, mbrl.util (common, replay_buffer, logger, math, env, mujoco), mbrl.env,
+mbrl.algorithms and mbrl.types import against gymnasium 1.4; mbrl.util.dmcontrol, mbrl.third_party.dmc2gym and
+mbrl.diagnostics.planet_visualizer need the old ``gym``, mbrl.util.pybullet ``pybulletgym``,
+mbrl.diagnostics.control_env ``skvideo`` and mbrl.diagnostics.training_browser ``pandas`` (none used here).
+hydra >= 1.1 instantiates nested ``_target_`` configs recursively (1.0 did not), so the agent config passes
+``_recursive_: false`` and the GaussianMLP is built directly (``create_one_dim_tr_model`` would hand it an
+instantiated activation module).
 
 Examples::
 
@@ -629,14 +636,18 @@ def format_speed(result: Mapping[str, Any]) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """The epilog as written, each option's default shown."""
+
+
 def parser() -> argparse.ArgumentParser:
     d = MBRL_PETS_HALFCHEETAH
     p = argparse.ArgumentParser(
-        prog="peer_pets.py", formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog="peer_pets.py", formatter_class=_HelpFormatter,
         description="mbrl-lib's PETS on our envs (the peer row), or --speed: its planner's time per env step vs ours.",
-        epilog="Defaults are mbrl-lib's pets_halfcheetah config (overrides/pets_halfcheetah.yaml, algorithm/pets.yaml, "
-               "dynamics_model/gaussian_mlp_ensemble.yaml, action_optimizer/cem.yaml). Needs `mbrl` (a separate venv: "
-               "see this file's docstring). Output: RUN_DIR/config.yaml + metrics.jsonl, or with --speed a JSON file.")
+        epilog="Defaults are mbrl-lib's pets_halfcheetah config (overrides/pets_halfcheetah.yaml, algorithm/pets.yaml,\n"
+               "dynamics_model/gaussian_mlp_ensemble.yaml, action_optimizer/cem.yaml). Needs `mbrl` in a separate venv\n"
+               "(see this file's docstring). Writes RUN_DIR/config.yaml + metrics.jsonl, or with --speed a JSON file.")
     p.add_argument("--env", default="halfcheetah-m-d", help="our env id or alias (halfcheetah-m-d, hopper-m-d, ...)")
     p.add_argument("--seed", type=int, default=0, help="run seed (reset seeds and evaluation settings as our loop's)")
     p.add_argument("--steps", type=int, default=10000, help="total env steps collected (whole iterations)")
