@@ -328,6 +328,8 @@ MALFORMED = [
     (["modelbench", "--env", "pendulum-m-l", "--seeds", "0,5-2"], "malformed --seeds '0,5-2'"),
     (["modelbench", "--env", "pendulum-m-l", "--seeds", "-1"], "seeds are >= 0"),
     (["modelbench", "--env", "pendulum-m-l", "--jobs", "0"], "--jobs must be >= 1"),
+    (["modelbench", "--env", "pendulum-m-l", "--preset", "smoke", "--episode-length", "20"],
+     "--episode-length 20 is too short for the 30-step errors"),
     (["demo", "--methods", ""], "error: --methods '' names no method"),
     (["demo", "--methods", "nope"], "unknown method 'nope'"),
     (["demo", "--env", "nope"], "unknown env 'nope'"),

@@ -217,7 +217,7 @@ def load_or_generate(spec: DataSpec, cache_dir: str | os.PathLike, log: Callable
 
 def run_buffer(run_dir: str | os.PathLike) -> tuple[C.RunConfig, Path]:
     """(config, buffer dir) of a run directory made by `domino train`; RunDirError if it is not one."""
-    from domino.training.loop import BUFFER, RunDirError, load_run_config
+    from domino.runs import BUFFER, RunDirError, load_run_config
 
     cfg = load_run_config(Path(run_dir))  # RunDirError: missing / not a run directory / corrupt
     buffer = Path(run_dir) / BUFFER
@@ -693,6 +693,8 @@ def parse_seeds(text: str) -> list[int]:
         try:
             if "-" in part[1:]:
                 lo, hi = part.split("-", 1) if not part.startswith("-") else (part, part)
+                if int(hi) < int(lo):
+                    raise ValueError
                 seeds += list(range(int(lo), int(hi) + 1))
             else:
                 seeds.append(int(part))
@@ -700,17 +702,19 @@ def parse_seeds(text: str) -> list[int]:
             raise ValueError(f"malformed --seeds {text!r}; expected e.g. 0-2 or 0,1,2") from None
     if not seeds:
         raise ValueError(f"--seeds {text!r} names no seed")
+    if min(seeds) < 0:
+        raise ValueError(f"malformed --seeds {text!r}: seeds are >= 0")
     return sorted(dict.fromkeys(seeds))
 
 
 def parse_methods(text: str | Sequence[str]) -> list[str]:
+    from domino.config import closest
     from domino.methods import METHODS
 
     items = [m.strip() for m in (text.split(",") if isinstance(text, str) else text) if m.strip()]
-    bad = [m for m in items if m not in METHODS]
-    if bad or not items:
-        raise ValueError(f"unknown method(s) {', '.join(bad) or '(none)'} for modelbench; valid: {', '.join(METHODS)}")
-    return list(dict.fromkeys(items))
+    if not items:
+        raise ValueError(f"no method given for modelbench; valid: {', '.join(METHODS)}")
+    return list(dict.fromkeys(closest(m, tuple(METHODS), "method") for m in items))  # case-insensitive
 
 
 def default_methods() -> list[str]:
@@ -776,6 +780,10 @@ def run_modelbench(
                     episodes_per_setting=episodes_per_setting).validate()
     if calls < 1:
         raise ValueError(f"--calls must be >= 1, got {calls}")
+    history = max(int(c.model.get("history", 0)) for c in configs.values())
+    if ks and spec.episode_length < history + max(ks):  # no k-step start in an episode: nan scores, a failing plot
+        raise ValueError(f"--episode-length {spec.episode_length} is too short for the {max(ks)}-step errors: need at "
+                         f"least model.history + {max(ks)} = {history + max(ks)} steps")
     root, stores = load_or_generate(spec, cache_dir, log)
     train_dir = root / "train"
     if data is not None:
