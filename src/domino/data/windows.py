@@ -55,6 +55,33 @@ class History:
         return int(self.mask.shape[-1])
 
 
+class ContextWindow:
+    """Per-env rolling windows of the last ``length`` real (Δs, a) pairs [B, Hp, .], newest last, zero-filled
+    (mask 0) after a reset: what a context encoder reads while acting (the MPC agent, PPO on a frozen encoder),
+    the same windows the training batches cut from stored episodes (``WindowSampler``)."""
+
+    def __init__(self, num_envs: int, length: int, obs_dim: int, act_dim: int, device: torch.device | str) -> None:
+        self.delta = torch.zeros(num_envs, length, obs_dim, device=device)
+        self.act = torch.zeros(num_envs, length, act_dim, device=device)
+        self.mask = torch.zeros(num_envs, length, device=device)
+
+    def reset(self, envs: torch.Tensor | int | slice) -> None:
+        """Forget the windows of ``envs`` (a bool mask [B], an index or a slice), in place."""
+        self.delta[envs], self.act[envs], self.mask[envs] = 0.0, 0.0, 0.0
+
+    def push(self, obs: torch.Tensor, act: torch.Tensor, next_obs: torch.Tensor) -> None:
+        """Append one real transition per env: raw obs [B, o], the applied action [B, a], raw next obs [B, o]."""
+        if self.mask.shape[1] == 0:
+            return
+        self.delta = torch.cat([self.delta[:, 1:], (next_obs - obs).unsqueeze(1)], dim=1)
+        self.act = torch.cat([self.act[:, 1:], act.unsqueeze(1)], dim=1)
+        self.mask = torch.cat([self.mask[:, 1:], torch.ones_like(self.mask[:, :1])], dim=1)
+
+    def history(self, confounders: torch.Tensor | None = None) -> History:
+        """The windows as the encoder's input [B, Hp, ...] (``confounders`` [B, k]: oracle-context's)."""
+        return History(delta=self.delta, act=self.act, mask=self.mask, confounders=confounders)
+
+
 @dataclass
 class WindowBatch:
     """A batch of (history before t, next H_future transitions from t) windows."""

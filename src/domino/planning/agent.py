@@ -37,19 +37,17 @@ from __future__ import annotations
 
 import contextlib
 import time
-import warnings
-from typing import Callable, Iterator, Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 import torch
 
 from domino.planning.cem import CEMConfig
+from domino.planning.imagine import ModelRollout, RewardFn, TerminationFn
+from domino.data.windows import ContextWindow
+from domino.planning.model import History, PlanningModel, check_model
 from domino.planning.optimizer import PlanResult, shift_plan
 from domino.planning.search import index_mask, reset_state, search, shift_state
-from domino.planning.model import History, PlanningModel, check_model
-
-RewardFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
-TerminationFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 HEAD_SELECTIONS = ("adaptive", "average")
 PROPAGATIONS = ("ts_inf", "mean", "average")
@@ -141,17 +139,11 @@ class MPCAgent:
         self.cem, self.num_envs, self.act_dim = cem, int(num_envs), int(act_dim)
         self.particles, self.head_selection, self.adapt_window = int(particles), head_selection, int(adapt_window)
         self.propagation = propagation
-        self.precision, self.low, self.high = precision, float(action_low), float(action_high)
+        self.low, self.high = float(action_low), float(action_high)
         self.device = torch.device(device) if device is not None else _model_device(model)
         self.generator = generator if generator is not None else torch.Generator(self.device).manual_seed(seed)
-        self._step_fn = self._imagine_step
-        self.compiled = False
-        if compile:
-            try:
-                self._step_fn = torch.compile(self._imagine_step, dynamic=False)
-                self.compiled = True
-            except Exception as exc:  # noqa: BLE001 - any compile failure falls back to eager
-                warnings.warn(f"torch.compile unavailable ({type(exc).__name__}: {exc}); planning runs eagerly")
+        self.rollout = ModelRollout(model, reward_fn, termination_fn, self.particles, propagation, precision,
+                                    self.generator, compile)
         self.obs_dim: int | None = None
         self.plan_ms = 0.0  # wall time of the last act()
         self.last_heads = np.zeros(self.num_envs, dtype=np.int64)  # −1 = averaged over heads
@@ -172,7 +164,7 @@ class MPCAgent:
         self.obs_dim = obs_dim
         b, hp, n, a, c = self.num_envs, int(self.model.history), self.adapt_window, self.act_dim, int(self.model.context_size)
         z = lambda *s: torch.zeros(*s, device=self.device)  # noqa: E731
-        self._h_delta, self._h_act, self._h_mask = z(b, hp, obs_dim), z(b, hp, a), z(b, hp)  # newest last
+        self._window = ContextWindow(b, hp, obs_dim, a, self.device)  # the encoder's (Δs, a) history
         self._r_obs, self._r_act, self._r_next = z(b, n, obs_dim), z(b, n, a), z(b, n, obs_dim)  # newest last
         self._r_ctx = z(b, n, c)
         self._r_count = torch.zeros(b, dtype=torch.long, device=self.device)
@@ -186,7 +178,7 @@ class MPCAgent:
 
     def history(self) -> History:
         """The current history windows [B, Hp, ...] of every env (zero-padded, oldest end)."""
-        return History(delta=self._h_delta, act=self._h_act, mask=self._h_mask, confounders=self._conf)
+        return self._window.history(self._conf)
 
     def set_confounders(
         self, values: np.ndarray | None, indices: Sequence[int] | np.ndarray | None = None
@@ -222,8 +214,8 @@ class MPCAgent:
             self._plan[m] = 0.5 * (self.low + self.high)
             self._planner_state = reset_state(self._planner_state, m)
             if self.obs_dim is not None:
-                for buf in (self._h_delta, self._h_act, self._h_mask, self._r_obs, self._r_act, self._r_next,
-                            self._r_ctx):
+                self._window.reset(m)
+                for buf in (self._r_obs, self._r_act, self._r_next, self._r_ctx):
                     buf[m] = 0.0
                 self._r_count[m] = 0
         self._ctx_fresh = False
@@ -236,7 +228,7 @@ class MPCAgent:
             self._ensure(s.shape[1])
             ctx = self._encode()  # [B, C]
             head = self._select_heads()  # [B] or None
-            res = search(self._objective(s, ctx, head), self._plan, self.cem, self.generator, self.low, self.high,
+            res = search(self.rollout.objective(s, ctx, head), self._plan, self.cem, self.generator, self.low, self.high,
                          self._planner_state)
             self._plan = shift_plan(res.mean, fill=0.5 * (self.low + self.high))  # 0 in the [−1, 1] box
             self._planner_state = shift_state(res.state)
@@ -261,18 +253,31 @@ class MPCAgent:
                 ctx = torch.zeros(self.num_envs, self._r_ctx.shape[-1], device=self.device)  # never read
             self._ctx_fresh = False
             push = lambda buf, x: torch.cat([buf[:, 1:], x.unsqueeze(1)], dim=1)  # noqa: E731
-            if self._h_mask.shape[1]:
-                self._h_delta, self._h_act = push(self._h_delta, s2 - s), push(self._h_act, a)
-                self._h_mask = push(self._h_mask, torch.ones(self.num_envs, device=self.device))
+            self._window.push(s, a, s2)
             self._r_obs, self._r_act, self._r_next = push(self._r_obs, s), push(self._r_act, a), push(self._r_next, s2)
             self._r_ctx = push(self._r_ctx, ctx)
             self._r_count = (self._r_count + 1).clamp_(max=self.adapt_window)
 
     @property
     def evaluations_per_candidate_step(self) -> int:
-        """Model evaluations (one member's MLP on one row) per candidate per imagined step: ``particles``
-        for ``ts_inf``, E for ``mean`` and ``average``."""
-        return self.particles if self.propagation == "ts_inf" else int(self.model.ensemble_size)
+        """Model evaluations (one member's MLP on one row) per candidate per imagined step (``ModelRollout``)."""
+        return self.rollout.evaluations_per_candidate_step
+
+    @property
+    def precision(self) -> str:
+        """The planning precision (``PRECISIONS``); settable between planning calls."""
+        return self.rollout.precision
+
+    @precision.setter
+    def precision(self, value: str) -> None:
+        if value not in PRECISIONS:
+            raise ValueError(f"unknown precision {value!r}; valid: {', '.join(PRECISIONS)}")
+        self.rollout.precision = value
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the imagined step runs compiled (``compile=True`` and torch.compile worked)."""
+        return self.rollout.compiled
 
     def imagined_returns(self, obs: np.ndarray, actions: torch.Tensor) -> torch.Tensor:
         """Planning scores [B, P] of candidate sequences [B, P, T, A] from obs [B, o] (current contexts/heads)."""
@@ -290,7 +295,7 @@ class MPCAgent:
         with torch.inference_mode(), matmul_precision(self.precision):
             s = self._as_tensor(obs, None, "obs")
             self._ensure(s.shape[1])
-            return self._objective(s, self._encode(), self._select_heads(), states)(actions.to(self.device))
+            return self.rollout.objective(s, self._encode(), self._select_heads(), states)(actions.to(self.device))
 
     # -- internals ---------------------------------------------------------------------------
     def _encode(self) -> torch.Tensor:
@@ -330,88 +335,6 @@ class MPCAgent:
         valid = torch.arange(n, device=self.device)[None] >= (n - self._r_count)[:, None]  # [B, N] newest last
         err = torch.where(valid[:, None], err, torch.zeros((), device=self.device))
         return err.sum(-1) / self._r_count.clamp(min=1)[:, None].to(err.dtype)
-
-    def _fixed_parts(self, ctx: torch.Tensor, head: torch.Tensor | None, num_envs: int):
-        """What every imagined step of one plan shares: the model's ``fixed_parts`` (computed once per plan) if it
-        has them, else (context, head) for ``predict``."""
-        if hasattr(self.model, "predict_fixed"):
-            return self.model.fixed_parts(ctx, head, num_envs)
-        return ctx, head
-
-    def _predict(self, s: torch.Tensor, a: torch.Tensor, fixed) -> tuple[torch.Tensor, torch.Tensor]:
-        if hasattr(self.model, "predict_fixed"):
-            return self.model.predict_fixed(s, a, fixed)
-        return self.model.predict(s, a, *fixed)
-
-    def _imagine_step(
-        self, s: torch.Tensor, a: torch.Tensor, fixed, eps: torch.Tensor | None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """One imagined step of s [E', B, R, o] (E' = E, or 1 for ``average``) under a [E', B, R, a];
-        ``fixed``: :meth:`_fixed_parts` of the plan's contexts and heads."""
-        e = int(self.model.ensemble_size)
-        average = self.propagation == "average"
-        s_in = s.expand(e, *s.shape[1:]).contiguous() if average else s
-        a_in = a.expand(e, *a.shape[1:]) if average else a
-        if self.precision == "bf16":
-            with torch.autocast(device_type=s.device.type, dtype=torch.bfloat16):
-                mean, std = self._predict(s_in, a_in, fixed)  # [E, B, R, o]
-            mean, std = mean.float(), std.float()  # the imagined state itself stays fp32
-        else:
-            mean, std = self._predict(s_in, a_in, fixed)  # [E, B, R, o]
-        if average:
-            nxt = mean.mean(dim=0, keepdim=True)  # [1, B, R, o]: the members' average prediction
-        elif eps is None:
-            nxt = mean  # "mean": each member's deterministic prediction
-        else:
-            nxt = torch.addcmul(mean, std, eps)
-        rew = self.reward_fn(s, a, nxt)  # [E', B, R]
-        done = None if self.termination_fn is None else self.termination_fn(s, a, nxt).bool()
-        return nxt, rew, done
-
-    def _step(self, *args):
-        try:
-            return self._step_fn(*args)
-        except Exception as exc:  # noqa: BLE001 - e.g. no C++ compiler for inductor
-            if not self.compiled:
-                raise
-            warnings.warn(f"compiled planning step failed ({type(exc).__name__}: {exc}); falling back to eager")
-            self._step_fn, self.compiled = self._imagine_step, False
-            return self._step_fn(*args)
-
-    def _objective(
-        self, obs: torch.Tensor, ctx: torch.Tensor, head: torch.Tensor | None, states: list | None = None
-    ) -> Callable[[torch.Tensor], torch.Tensor]:
-        """Scores [B, P] of candidates [B, P, T, A]; ``states`` (``imagine``) receives each step's [B, P, o] mean state."""
-        # rollouts per candidate: ts_inf E members × particles/E; mean E members × 1; average 1 (all members averaged)
-        ens = int(self.model.ensemble_size)
-        e = 1 if self.propagation == "average" else ens
-        pe = self.particles // ens if self.propagation == "ts_inf" else 1
-        noisy = self.propagation == "ts_inf"
-        fixed = self._fixed_parts(ctx, head, obs.shape[0])
-
-        def objective(actions: torch.Tensor) -> torch.Tensor:  # [B, P, T, A] -> [B, P]
-            b, p, t, a = actions.shape
-            r = p * pe  # row j·pe + k = particle k (of this member) of candidate j
-            acts = actions.permute(2, 0, 1, 3).unsqueeze(3).expand(t, b, p, pe, a).reshape(t, b, r, a)
-            s = obs[None, :, None, :].expand(e, b, r, obs.shape[-1]).contiguous()  # [E, B, R, o]; one compiled graph
-            ret = torch.zeros(e, b, r, device=obs.device)
-            alive = torch.ones(e, b, r, dtype=torch.bool, device=obs.device)
-            zero = torch.zeros((), device=obs.device)
-            for k in range(t):
-                eps = torch.randn(s.shape, generator=self.generator, device=obs.device) if noisy else None
-                s_next, rew, done = self._step(s, acts[k].unsqueeze(0).expand(e, b, r, a), fixed, eps)
-                if done is None:
-                    ret = ret + rew
-                else:
-                    ret = ret + torch.where(alive, rew, zero)
-                    alive = alive & ~done
-                s = s_next
-                if states is not None:
-                    states.append(s.view(e, b, p, pe, -1).mean(dim=(0, 3)))
-            return ret.view(e, b, p, pe).mean(dim=(0, 3))  # [B, P]
-
-        return objective
-
 
 class RandomAgent:
     """Uniform random actions in [−1, 1] with the MPCAgent API (iteration 0 of Algorithm 1)."""
