@@ -275,6 +275,8 @@ def test_a_foreign_checkpoint_names_the_problem(copy, tmp_path):
     line = error_line(run("train", "--out", out, "--no-progress", "--set", "iterations=4"))
     assert line.startswith(f"error: checkpoint {out / 'checkpoint.pt'} does not fit this run's config") and "--restart" in line
     assert "Trainer.load" not in line
+    for res in (run("evaluate", out, "--episodes", "1"), run("visualize", out, "--no-tsne")):
+        assert error_line(res).startswith(f"error: checkpoint {out / 'checkpoint.pt'} does not fit this run's config")
 
 
 # ---- bad input is refused before anything is written ----------------------------------------------------------

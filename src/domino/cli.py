@@ -269,7 +269,7 @@ def sweep(
         methods_ = methods if methods is not None else spec.get("methods")
         if not envs_ or not methods_:
             raise C.ConfigError("--envs and --methods are required (or --config FILE that gives them)")
-        root = _out_dir(out_) if out_ is not None else _out_dir(spec.get("out", "runs"), "out (sweep config)")
+        root = _out_dir(out_) if out_ is not None else _out_dir(spec.get("out", "runs"), "out (sweep config)" if "out" in spec else "--out")
         try:
             run_sweep(envs_, methods_, seeds if seeds is not None else spec.get("seeds", 0),
                       preset if preset is not None else str(spec.get("preset", "paper")), overrides, root,

@@ -173,8 +173,8 @@ def eta_squared(x: np.ndarray, value: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------------
 def load_run(run_dir: str | os.PathLike):
     """(cfg, trainer, iteration) of a run directory's last checkpoint; RunDirError / ValueError otherwise."""
-    from domino.runs import RunDirError, load_checkpoint, load_run_config
-    from domino.training.loop import make_trainer
+    from domino.runs import CHECKPOINT, RunDirError, load_checkpoint, load_run_config
+    from domino.training.loop import load_trainer_state, make_trainer
 
     cfg = load_run_config(Path(run_dir))
     if C.is_baseline(cfg.method):
@@ -184,7 +184,7 @@ def load_run(run_dir: str | os.PathLike):
         raise RunDirError(f"{str(run_dir)!r} has no checkpoint yet (no completed iteration)")
     torch.set_num_threads(cfg.torch_threads)
     trainer = make_trainer(cfg)
-    trainer.load_state_dict(ckpt["trainer"])
+    load_trainer_state(trainer, ckpt, Path(run_dir) / CHECKPOINT)  # RunDirError for a checkpoint of another run
     if int(trainer.world_model.context_size) == 0:
         raise ValueError(f"method {cfg.method!r} has no context to visualise (runs of domino, mino, tmcl, cadm "
                          "or oracle-context have one)")

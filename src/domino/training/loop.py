@@ -169,7 +169,7 @@ def _random_train_settings(cfg: C.RunConfig, count: int, seed: int) -> list[dict
 # ----------------------------------------------------------------------------------------------
 # the run directory (the contract: domino.runs)
 # ----------------------------------------------------------------------------------------------
-def _load_trainer_state(trainer, ckpt: dict, path: Path) -> None:
+def load_trainer_state(trainer, ckpt: dict, path: Path) -> None:
     """The checkpoint's trainer state into ``trainer``; RunDirError for a checkpoint of another kind or config."""
     if ckpt.get("kind") == "ppo" or not isinstance(ckpt.get("trainer"), dict) or "num_episodes" not in ckpt:
         raise RunDirError(f"{path} is not a model-based checkpoint (made by another command); rerun with --restart "
@@ -223,7 +223,7 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
     metrics = runs.scan_metrics(run_dir)  # RunDirError naming a malformed line
     ckpt = load_checkpoint(run_dir)
     if ckpt is not None:
-        _load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)  # RunDirError: another kind of run, or another config
+        load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)  # RunDirError: another kind of run, or another config
     done = runs.check_resume(metrics, None if ckpt is None else ckpt["iteration"], cfg.iterations)
     runs.check_iterations(run_dir, None if saved is None else saved.iterations, cfg.iterations,
                           done if ckpt is not None else 0)
@@ -534,7 +534,7 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
         if ckpt is None:
             raise RunDirError(f"{str(run_dir)!r} has no checkpoint yet (no completed iteration)")
         trainer = make_trainer(cfg)
-        _load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)
+        load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)
         iteration = ckpt["iteration"]
     n = episodes if episodes is not None else cfg.eval.episodes_per_setting
     if n < 1:
