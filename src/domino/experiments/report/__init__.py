@@ -1,0 +1,77 @@
+"""Tables, normalised scores and learning-curve plots read from run directories.
+
+Runs are grouped by env and **planner budget** (the ``planner`` section minus the fields that do not apply
+to an oracle, and the evaluation protocol). Within a group, the ``oracle`` rows (CEM on the true dynamics
+with the same planner settings: a ceiling at that budget) and the ``random`` rows (uniform actions: a floor)
+normalise every learned method's return per test setting,
+``score_s = (R_s - R_random,s) / (R_oracle,s - R_random,s)``. ``oracle-context`` (the true confounders as
+the context) is a ceiling of learned contexts, not a competitor: every table marks it "(privileged)".
+
+PPO runs (``domino train-ppo``, ``kind: ppo``: rows ``ppo``, ``ppo+domino``, ...) have no planner, so no
+planner budget to match: they join every table of their env whose oracle and random rows were evaluated
+with the same protocol (``eval.settings`` and the episode length) and are normalised by that table's
+oracle/random rows, with a note saying so; where no such table exists they get a table of their own (raw
+returns, and the ``domino baseline`` commands that would write the missing rows).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from domino.experiments.report.plots import CURVES, baseline_lines, group_figures, plot_learning_curves, plot_pred_error
+from domino.experiments.report.runs import (
+    BASELINE_METHODS,
+    ICEM_ONLY,
+    NOT_BUDGET,
+    PRIVILEGED_METHODS,
+    Run,
+    budget_text,
+    eval_protocol,
+    find_runs,
+    load_runs,
+    method_label,
+    planner_budget,
+)
+from domino.experiments.report.scores import normalised_scores, run_cost
+from domino.experiments.report.stats import (
+    BOOTSTRAP_REPS,
+    aggregate_iqm,
+    aggregate_mean,
+    iqm,
+    stratified_bootstrap_ci,
+)
+from domino.experiments.report.tables import CONTEXT_BASE, group_tables, returns_table, scores_markdown
+
+__all__ = [
+    "BASELINE_METHODS", "BOOTSTRAP_REPS", "CONTEXT_BASE", "CURVES", "ICEM_ONLY", "NOT_BUDGET", "PRIVILEGED_METHODS",
+    "Run", "aggregate_iqm", "aggregate_mean", "baseline_lines", "budget_text", "eval_protocol", "find_runs", "iqm",
+    "load_runs", "method_label", "normalised_scores", "planner_budget", "plot_learning_curves", "plot_pred_error",
+    "report", "returns_table", "run_cost", "scores_markdown", "stratified_bootstrap_ci",
+]
+
+
+def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> str:
+    """``results.md`` and one learning-curve PNG per env (and planner budget), written to ``out`` (default:
+    ``root``); returns the markdown. Per env and budget: the normalised-score summary (oracle and random rows on
+    top), test return per setting, test return per iteration (learned methods) and the curves (oracle and
+    random as dashed lines)."""
+    root = Path(root)
+    out = Path(out or root)
+    scores = normalised_scores(root, reps=reps)
+    md = [f"# Results under `{root}`\n"]
+    for env, groups in scores.items():
+        md.append(f"## {env}\n")
+        plotted = [g for g in groups if g["methods"]]
+        for i, group in enumerate(groups):
+            if len(groups) > 1:
+                md.append(f"### Budget {i + 1}\n")
+            md.append(scores_markdown(group))
+            if not group["methods"]:
+                continue
+            md += group_tables(group)
+            suffix = "" if len(plotted) <= 1 else f"_budget{i + 1}"
+            md += group_figures(group, out / f"{env.replace('/', '_')}{suffix}", env)
+    text = "\n".join(md) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.md").write_text(text)
+    return text

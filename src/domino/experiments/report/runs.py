@@ -1,0 +1,156 @@
+"""Run directories for ``domino report``: the ``Run`` record, loading and grouping them, and the planner budget
+(the ``planner`` section minus the fields that do not apply to an oracle, plus the evaluation protocol) that
+groups them into tables."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import yaml
+
+from domino import config as C
+from domino.runs import read_metrics
+
+BASELINE_METHODS = ("oracle", "random")  # reference rows, not competitors
+PRIVILEGED_METHODS = ("oracle-context",)  # sees the true confounders: a ceiling, never a competitor
+# planner fields that do not change what an oracle/random agent does (model particles, head choice, numerics)
+NOT_BUDGET = ("particles", "propagation", "head_selection", "adapt_window", "precision", "compile")  # the agent's, not the planner's
+_PLANNER_ORDER = ("population", "horizon", "iterations", "elites", "alpha", "init_var")
+ICEM_ONLY = ("noise_beta", "population_decay", "keep_elites")  # planner values that only iCEM reads
+
+
+def method_label(method: str) -> str:
+    """The method's name as every table shows it (``oracle-context (privileged)``)."""
+    privileged = method in PRIVILEGED_METHODS or method.removeprefix("ppo+") in PRIVILEGED_METHODS
+    return f"{method} (privileged)" if privileged else method
+
+
+@dataclass
+class Run:
+    path: Path
+    env: str
+    method: str
+    preset: str
+    seed: int
+    budget: tuple
+    records: list[dict] = field(repr=False)
+    config: dict = field(repr=False)
+
+    @property
+    def is_ppo(self) -> bool:
+        """A ``domino train-ppo`` run (model-free: no planner budget)."""
+        return self.config.get("kind") == "ppo"
+
+    @property
+    def is_peer(self) -> bool:
+        """A peer library's run (``benchmarks/peer_pets.py``: mbrl-lib's PETS, its own model and planner)."""
+        return self.config.get("kind") == "peer"
+
+    @property
+    def by_protocol(self) -> bool:
+        """A row normalised by any oracle/random rows of its evaluation protocol, not of its planner budget."""
+        return self.is_ppo or self.is_peer
+
+
+def planner_budget(cfg: Mapping[str, Any]) -> tuple:
+    """Hashable planner budget of a run config dict: the planner section minus ``NOT_BUDGET`` fields, plus the
+    evaluation protocol (``eval.settings``, ``eval.episode_length`` resolved to steps)."""
+    planner = {k: tuple(v) if isinstance(v, list) else v for k, v in (cfg.get("planner") or {}).items() if k not in NOT_BUDGET}
+    if planner.get("kind", "cem") == "cem":  # iCEM's values do not act on CEM (and older configs lack them)
+        for key in ("kind", *ICEM_ONLY):
+            planner.pop(key, None)
+        if planner.get("execute", "auto") in ("auto", "mean"):  # CEM executes the mean either way
+            planner.pop("execute", None)
+    ev = cfg.get("eval") or {}
+    length = ev.get("episode_length", 200)
+    try:
+        length = C.episode_length(length, cfg["env"])
+    except Exception:  # an env this install does not know: compare the raw value
+        pass
+    return tuple(sorted(planner.items())) + (("eval.settings", ev.get("settings")), ("eval.episode_length", length))
+
+
+def eval_protocol(budget: tuple) -> tuple:
+    """The evaluation-protocol part of a planner budget (``eval.settings``, ``eval.episode_length``): all that
+    a PPO run (no planner) shares with the oracle/random rows that normalise it."""
+    return tuple(kv for kv in budget if kv[0].startswith("eval."))
+
+
+def budget_text(budget: tuple) -> str:
+    d = dict(budget)
+    names = [k for k in _PLANNER_ORDER if k in d] + sorted(k for k in d if k not in _PLANNER_ORDER and not k.startswith("eval."))
+    planner = ", ".join(f"{k} {_fmt_value(d[k])}" for k in names) or "none (model-free PPO rows)"
+    return f"{planner}; eval: {d.get('eval.settings')} settings, {d.get('eval.episode_length')}-step episodes"
+
+
+def _fmt_value(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
+    """Run directories (with at least one metrics line) under a folder (any depth), or the given run directories."""
+    if isinstance(source, (str, Path)):
+        dirs = [p.parent for p in sorted(Path(source).rglob("config.yaml"))]
+    else:
+        dirs = [Path(d) for d in source]
+    runs = []
+    for run in dirs:
+        records = read_metrics(run)
+        if not records or not (run / "config.yaml").exists():
+            continue
+        cfg = yaml.safe_load((run / "config.yaml").read_text())
+        method = cfg["method"]
+        if (run / "variant.yaml").exists():  # a sweep config's variant (sweep.Variant): a row of its own
+            method = str((yaml.safe_load((run / "variant.yaml").read_text()) or {}).get("name") or method)
+        runs.append(Run(run, cfg["env"], method, str(cfg.get("preset", "")), int(cfg.get("seed", 0)),
+                        planner_budget(cfg), records, cfg))
+    return sorted(runs, key=lambda r: (r.env, r.method, r.seed, str(r.path)))
+
+
+def find_runs(root: Path) -> dict[tuple[str, str], list[Path]]:
+    """Run directories under ``root`` (any depth) grouped by (env, method), each list sorted by seed."""
+    groups: dict[tuple[str, str], list[Path]] = defaultdict(list)
+    for r in load_runs(root):
+        groups[(r.env, r.method)].append(r.path)
+    return dict(sorted(groups.items()))
+
+
+def _curves(runs: list[Path], key: str) -> np.ndarray:
+    """[seeds, iterations] of ``key`` (``None`` -> NaN), cut to the iterations every run has."""
+    series = [[r.get(key) for r in read_metrics(d)] for d in runs]
+    n = min(len(s) for s in series)
+    return np.asarray([[np.nan if v is None else v for v in s[:n]] for s in series], dtype=float)
+
+
+def _last_values(dirs: list[Path], key: str, sub: str | None = None) -> list[float]:
+    """``key`` (``record[key][sub]`` for a mapping) of every run's last metrics line that has it."""
+    out = []
+    for d in dirs:
+        records = read_metrics(d)
+        v = records[-1].get(key) if records else None
+        if isinstance(v, Mapping):
+            v = v.get(sub) if sub is not None else None
+        if isinstance(v, (int, float)) and np.isfinite(v):
+            out.append(float(v))
+    return out
+
+
+def _config_value(run_dir: Path, key: str):
+    """A top-level value of a run directory's config.yaml, or None if unreadable."""
+    try:
+        return yaml.safe_load((Path(run_dir) / "config.yaml").read_text()).get(key)
+    except Exception:  # noqa: BLE001 - a label only
+        return None
+
+
+def _eval_length(run_dir: Path) -> int | None:
+    """Evaluation episode length (steps) of a run directory's config, or None if unreadable."""
+    try:
+        cfg = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
+        return C.episode_length(cfg["eval"]["episode_length"], cfg["env"])
+    except Exception:  # noqa: BLE001 - a label only
+        return None

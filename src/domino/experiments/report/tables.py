@@ -1,0 +1,241 @@
+"""The markdown tables of ``domino report``: the normalised-score summary and per-setting table of a group,
+returns per iteration, paired differences, learning vs budget, the loop's instruments and the cost per step."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from domino.experiments.report.runs import BASELINE_METHODS, _config_value, _curves, _last_values, load_runs
+from domino.experiments.report.scores import _method_entry
+from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std, _num
+from domino.runs import read_metrics
+
+
+def _pm(ms: tuple[float, float] | None) -> str:
+    return "–" if ms is None or not np.isfinite(ms[0]) else f"{ms[0]:.1f} ± {ms[1]:.1f}"
+
+
+def _ci(est: tuple[float, float, float] | None, runs: int = 2) -> str:
+    """``0.42 [0.17, 0.67]``; with one run the bootstrap interval is degenerate: ``0.42 (1 seed)``."""
+    if est is None:
+        return "–"
+    return f"{est[0]:.2f} (1 seed)" if runs < 2 else f"{est[0]:.2f} [{est[1]:.2f}, {est[2]:.2f}]"
+
+
+def scores_markdown(group: Mapping[str, Any]) -> str:
+    """The summary table (oracle and random on top) and the per-setting table of one (env, budget) group."""
+    base, methods = group["baselines"], group["methods"]
+    lines = [f"Planner budget: {group['budget_text']}.\n",
+             "| method | seeds | iteration | test return | test normalised mean [95% CI] | test IQM [95% CI] "
+             "| train return | train normalised mean [95% CI] |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for agent, value in (("oracle", "1 (def.)"), ("random", "0 (def.)")):
+        b = base[agent]
+        if b is not None:
+            lines.append(f"| {agent} | {len(b['seeds'])} | – | {_pm(b['test_return'])} | {value} | {value} "
+                         f"| {_pm(b['train_return'])} | {value} |")
+    for e in methods.values():
+        n = len(e["seeds"])
+        lines.append(f"| {e['label']} | {n} | {e['iteration']} | {_pm(e['test_return'])} "
+                     f"| {_ci(e['test_norm_mean'], n)} | {_ci(e['test_iqm'], n)} | {_pm(e['train_return'])} "
+                     f"| {_ci(e['train_norm_mean'], n)} |")
+    lines.append("")
+    if group["normalised"] and methods:
+        n_by = sum(e["train_mode"] == "by setting" for e in methods.values())
+        n_mixed = sum(e["train_mode"] == "by setting + means" for e in methods.values())
+        train_how = ("per train setting (`train_return_by_setting`) where the oracle and random rows have every "
+                     "setting of the run, else with the split means" if n_by or n_mixed else
+                     "with the oracle/random split means (train settings are random draws)")
+        lines.append("Returns: mean ± std over seeds. Normalised score per test setting s: (R_s − R_random,s) / "
+                     "(R_oracle,s − R_random,s) with the oracle/random seed means at this budget; per run the mean over "
+                     "settings. IQM: 25 % trimmed mean over all (run, setting) scores. [95% CI]: stratified bootstrap "
+                     f"(seeds resampled within each setting, {BOOTSTRAP_REPS} resamples, percentile; Agarwal et al. 2021, "
+                     f"rliable); with one seed there is nothing to resample and no interval is given. Train: the train-split return normalised {train_how}.\n")
+    lines += [f"Note: {n}\n" for n in group["notes"]]
+    # per-setting table
+    settings = sorted({s for b in base.values() if b for s in b["test_by_setting"]}
+                      | {s for e in methods.values() for s in e["test_by_setting"]})
+    cols = [a for a in BASELINE_METHODS if base[a] is not None]
+    if settings and (cols or methods):
+        lines.append("Test return per setting (mean ± std over seeds" + ("; normalised score in brackets" if group["normalised"] else "") + "):\n")
+        lines.append("| setting | " + " | ".join(cols + [e["label"] for e in methods.values()]) + " |")
+        lines.append("|---|" + "---:|" * (len(cols) + len(methods)))
+        for s in settings:
+            cells = [f"{base[a]['test_by_setting'][s]:.1f} ± {base[a]['test_by_setting_std'][s]:.1f}"
+                     if s in base[a]["test_by_setting"] else "–" for a in cols]
+            for e in methods.values():
+                cell = _pm(e["test_by_setting"].get(s))
+                if s in e["test_score_by_setting"]:
+                    cell += f" ({e['test_score_by_setting'][s][0]:.2f})"
+                cells.append(cell)
+            lines.append(f"| {s} | " + " | ".join(cells) + " |")
+        mean_cells = [_pm(base[a]["test_return"]) for a in cols]
+        mean_cells += [_pm(e["test_return"]) + (f" ({e['test_norm_mean'][0]:.2f})" if e["test_norm_mean"] else "")
+                       for e in methods.values()]
+        lines.append("| **mean** | " + " | ".join(mean_cells) + " |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def returns_table(runs: Mapping[str, Path]) -> str:
+    """Markdown: test return per confounder setting (rows) and run (columns), at each run's last iteration."""
+    last = {label: read_metrics(Path(d))[-1] for label, d in runs.items()}
+    settings = sorted({s for r in last.values() for s in r["test_return_by_setting"]})
+    head = "| setting | " + " | ".join(last) + " |\n|---|" + "---:|" * len(last) + "\n"
+    rows = "".join(
+        f"| {s} | " + " | ".join(f"{r['test_return_by_setting'].get(s, float('nan')):.1f}" for r in last.values()) + " |\n"
+        for s in settings
+    )
+    mean = "| **mean** | " + " | ".join(f"**{r['test_return']:.1f}**" for r in last.values()) + " |\n"
+    return head + rows + mean
+
+
+def _iteration_table(group: Mapping[str, Any]) -> list[str]:
+    """Per-iteration test return of the learned methods (baselines have one iteration: they are the lines); the
+    PPO rows in a table of their own (their iterations are evaluations, every ``eval.every_steps`` env steps)."""
+    md: list[str] = []
+    for ppo in (False, True):
+        methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if e.get("ppo") == ppo}
+        if not methods:
+            continue
+        n_it = min(_curves(d, "test_return").shape[1] for d in methods.values())
+        head = ("PPO test-split return (mean ± std over seeds) per evaluation (every `eval.every_steps` env steps):\n"
+                if ppo else "Test-split return (mean ± std over seeds) per iteration:\n")
+        md += [("\n" if md else "") + head,
+               "| method | seeds | " + " | ".join(str(i) for i in range(n_it)) + " |",
+               "|---|---:|" + "---:|" * n_it]
+        for label, dirs in methods.items():
+            y = _curves(dirs, "test_return")[:, :n_it]
+            md.append(f"| {label} | {len(dirs)} | " + " | ".join(f"{a:.1f} ± {s:.1f}" for a, s in zip(y.mean(0), y.std(0))) + " |")
+        if ppo:
+            continue
+        errs = []
+        for label, dirs in methods.items():
+            v = _curves(dirs, "pred_error_test")[:, n_it - 1]
+            errs.append(f"{label} {np.nanmean(v):.4g}" if np.isfinite(v).any() else f"{label} n/a")
+        md.append("\nOne-step prediction error on test-split episodes (mean over seeds), last iteration: " + ", ".join(errs))
+    return md
+
+CONTEXT_BASE = "vanilla"  # the context-free row the paired differences are taken against
+
+
+def _paired_table(group: Mapping[str, Any]) -> list[str]:
+    """Same-seed differences of the last-iteration test return (and normalised test score) between model-based
+    rows: every other method minus vanilla, and DOMINO minus every other context method; mean ± std over the
+    seeds both rows have."""
+    rows = {e["label"]: e for e in group["methods"].values() if not e["ppo"]}
+    pairs = [(a, CONTEXT_BASE) for a in rows if a != CONTEXT_BASE and CONTEXT_BASE in rows]
+    pairs += [("domino", b) for b in rows if "domino" in rows and b not in ("domino", CONTEXT_BASE)]
+    lines = []
+    for a, b in pairs:
+        ea, eb = rows[a], rows[b]
+        common = sorted(set(ea["seeds"]) & set(eb["seeds"]))
+        if len(common) < 2 or ea["iteration"] != eb["iteration"]:  # e.g. unfinished runs: not comparable
+            continue
+        ia, ib = ([e["seeds"].index(s) for s in common] for e in (ea, eb))
+        d_ret = [ea["test_returns"][i] - eb["test_returns"][j] for i, j in zip(ia, ib)]
+        d_norm = ([float(np.mean(ea["test_scores"][i]) - np.mean(eb["test_scores"][j])) for i, j in zip(ia, ib)]
+                  if ea["test_scores"] is not None and eb["test_scores"] is not None else None)
+        norm = "–" if d_norm is None else "{:.2f} ± {:.2f}".format(*_mean_std(d_norm))
+        lines.append(f"| {a} − {b} | {len(common)} | {_pm(_mean_std(d_ret))} | {norm} "
+                     f"| {sum(d > 0 for d in d_ret)}/{len(common)} |")
+    if not lines:
+        return []
+    return ["\nPaired differences at the last iteration (same seed; mean ± std over the seeds both rows have):\n",
+            "| pair | seeds | test return | test normalised mean | seeds with a > b |", "|---|---:|---:|---:|---:|", *lines]
+
+
+def _cost_table(group: Mapping[str, Any]) -> list[str]:
+    """Per model-based row: mean over seeds of ``run_cost`` (the entry's ``costs``)."""
+    keys = ("planning", "env_and_rest", "model_update", "evaluation", "wall")
+    lines = []
+    for e in group["methods"].values():
+        costs = e["costs"]
+        if not costs:
+            continue
+        mean = {k: float(np.mean([c[k] for c in costs])) for k in (*keys, "wall_min")}
+        lines.append(f"| {e['label']} | {len(costs)} | " + " | ".join(f"{mean[k]:.1f}" for k in keys)
+                     + f" | {mean['wall_min']:.1f} |")
+    if not lines:
+        return []
+    return ["\nCost per collected env step (ms, mean over seeds; planning = `plan_s` (older runs: ≈ `plan_ms_per_step` × "
+            "episode length per batch of envs); the rest of collecting = env stepping, encoder, bookkeeping; timings depend on the CPU "
+            "and on what else runs):\n",
+            "| method | seeds | planning (collect) | env + rest | model update | evaluation | wall | wall per run (min) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|", *lines]
+
+
+def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
+    """Learning vs budget: per model-based row, the train-split normalised mean and the test-split normalised IQM
+    (mean over seeds, point estimates) after each iteration, columns labelled by the env steps collected."""
+    if not group["normalised"]:
+        return []
+    oracle, random = group["baselines"]["oracle"], group["baselines"]["random"]
+    lines, steps = [], None
+    for e in group["methods"].values():
+        if e["ppo"]:
+            continue
+        runs = load_runs(e["runs"])
+        n_it = min(len(r.records) for r in runs)
+        cells = []
+        for i in range(n_it):
+            cut = [replace(r, records=r.records[: i + 1]) for r in runs]
+            entry = _method_entry(cut, oracle, random, reps=1, seed=0)
+            train = "–" if entry["train_norm_mean"] is None else f"{entry['train_norm_mean'][0]:.2f}"
+            test = "–" if entry["test_iqm"] is None else f"{entry['test_iqm'][0]:.2f}"
+            cells.append(f"{train} / {test}")
+        row_steps = [int(_num(r.get("env_steps"))) for r in runs[0].records[:n_it]]
+        steps = row_steps if steps is None or len(row_steps) > len(steps) else steps
+        lines.append((e["label"], len(runs), cells))
+    if not lines:
+        return []
+    width = max(len(c) for _, _, c in lines)
+    head = ["\nLearning vs budget: train-split normalised mean / test-split normalised IQM (point estimates over "
+            "seeds) after each iteration, by env steps collected:\n",
+            "| method | seeds | " + " | ".join(f"{s:,}" for s in steps[:width]) + " |",
+            "|---|---:|" + "---:|" * width]
+    return head + [f"| {label} | {n} | " + " | ".join(c + [""] * (width - len(c))) + " |" for label, n, c in lines]
+
+
+def _instrument_table(group: Mapping[str, Any]) -> list[str]:
+    """Per model-based row, the loop's instruments at the last iteration (mean over the seeds that have them):
+    the planning model's imagined H-step return of the executed actions beside the real one on the data it
+    collected and on the test episodes, the k-step error on the reward's dims, the fresh-data NLL before
+    training, gradient steps and epochs of the last model update (``domino.training.instruments``)."""
+    lines = []
+    for e in group["methods"].values():
+        if e["ppo"]:
+            continue
+        dirs = [Path(p) for p in e["runs"]]
+        h = (_config_value(dirs[0], "planner") or {}).get("horizon")
+        cells = [_last_values(dirs, "plan_imagined_return"), _last_values(dirs, "plan_real_return"),
+                 _last_values(dirs, "test_plan_imagined_return"), _last_values(dirs, "test_plan_real_return"),
+                 _last_values(dirs, "kstep_mse_reward_dims", "1"), _last_values(dirs, "kstep_mse_reward_dims", str(h)),
+                 _last_values(dirs, "fresh_nll"), _last_values(dirs, "grad_steps"), _last_values(dirs, "epochs_run")]
+        if not any(cells[:7]):
+            continue
+        fmt = lambda v, d: f"{np.mean(v):.{d}f}" if v else "–"  # noqa: E731
+        lines.append(f"| {e['label']} | {len(dirs)} | {h} | " + " | ".join(
+            [fmt(c, 2) for c in cells[:4]] + [f"{np.mean(c):.3g}" if c else "–" for c in cells[4:7]]
+            + [fmt(c, 0) for c in cells[7:]]) + " |")
+    if not lines:
+        return []
+    return ["\nInstruments at the last iteration (mean over seeds): the planning model's imagined return of the executed "
+            "actions over the planning horizon H beside the real return of the same steps (collected data: the model "
+            "that planned it; test: after training), the k-step MSE on the reward's observation dims along the "
+            "collected trajectories, the one-step NLL of the new data before training on it, and the last model "
+            "update's gradient steps and epochs:\n",
+            "| method | seeds | H | imagined (collect) | real (collect) | imagined (test) | real (test) | MSE k=1 "
+            "(reward dims) | MSE k=H (reward dims) | fresh NLL | grad steps | epochs |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines]
+
+
+def group_tables(group: Mapping[str, Any]) -> list[str]:
+    """The tables of a group with methods after its summary: test return per iteration, paired differences,
+    learning vs budget, instruments and cost per env step."""
+    return [*_iteration_table(group), *_paired_table(group), *_normalised_curve_table(group),
+            *_instrument_table(group), *_cost_table(group)]
