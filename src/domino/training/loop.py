@@ -210,112 +210,102 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
             run_dir.rmdir()  # refused before anything was written: leave nothing behind
 
 
-def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str], None], restart: bool) -> list[dict]:
-    """``train`` with the run directory locked."""
+@dataclass
+class _Run:
+    """What one ``train`` call carries from iteration to iteration."""
+
+    cfg: C.RunConfig
+    run_dir: Path
+    trainer: Any
+    store: TrajectoryStore
+    records: list[dict]
+    start: int = 0  # the first iteration to run
+    wall_before: float = 0.0  # wall seconds of the iterations before a resume
+    env_steps: int = 0
+
+
+def _resume(cfg: C.RunConfig, run_dir: Path, log: Callable[[str], None], restart: bool) -> tuple[_Run, bool]:
+    """The run to continue in the locked ``run_dir`` (fresh, resumed from its checkpoint, or restarted) and whether
+    every iteration is already done; the rules are domino.runs'."""
     saved = prepare_run_dir(cfg, run_dir)  # the saved config (RunDirError: another one), None: a fresh run
     if restart:
         runs.restart_run_dir(run_dir)
         log(f"{run_dir}: --restart: deleted its buffer, metrics, checkpoint and TensorBoard events; starting over")
     torch.set_num_threads(cfg.torch_threads)
-    trainer = make_trainer(cfg)
-    store = TrajectoryStore()
-    start, wall_before, env_steps = 0, 0.0, 0
+    run = _Run(cfg, run_dir, make_trainer(cfg), TrajectoryStore(), [])
     metrics = runs.scan_metrics(run_dir)  # RunDirError naming a malformed line
     ckpt = load_checkpoint(run_dir)
     if ckpt is not None:
-        load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)  # RunDirError: another kind of run, or another config
+        load_trainer_state(run.trainer, ckpt, run_dir / CHECKPOINT)  # RunDirError: another kind of run, or config
     done = runs.check_resume(metrics, None if ckpt is None else ckpt["iteration"], cfg.iterations)
     runs.check_iterations(run_dir, None if saved is None else saved.iterations, cfg.iterations,
                           done if ckpt is not None else 0)
     buffer = run_dir / BUFFER
     if ckpt is not None:
-        start = done
+        run.start = done
         runs.drop_episodes(buffer, ckpt["num_episodes"])  # those of an iteration that did not complete
-        store = TrajectoryStore.load(buffer) if buffer.exists() else TrajectoryStore()
-        if len(store) != ckpt["num_episodes"]:
-            raise RunDirError(f"{buffer} holds {len(store)} episodes, the checkpoint expects {ckpt['num_episodes']}; "
-                              f"rerun with --restart to start over")
-        records = runs.repair_metrics(metrics, ckpt)  # a torn last line dropped, the checkpoint's line appended
-        wall_before, env_steps = ckpt["record"]["wall_s"], ckpt["record"]["env_steps"]
+        run.store = TrajectoryStore.load(buffer) if buffer.exists() else TrajectoryStore()
+        if len(run.store) != ckpt["num_episodes"]:
+            raise RunDirError(f"{buffer} holds {len(run.store)} episodes, the checkpoint expects "
+                              f"{ckpt['num_episodes']}; rerun with --restart to start over")
+        run.records = runs.repair_metrics(metrics, ckpt)  # a torn last line dropped, the checkpoint's line appended
+        run.wall_before, run.env_steps = ckpt["record"]["wall_s"], ckpt["record"]["env_steps"]
     elif done:  # every iteration's metrics and no checkpoint: a results tree (config.yaml + metrics.jsonl)
-        log(f"{run_dir}: all {cfg.iterations} iterations already complete")
-        return metrics.records
+        run.records = metrics.records
+        return run, True
     else:  # killed during iteration 0 (or a fresh run): nothing of it counts
         runs.drop_episodes(buffer, 0)
-        records = runs.repair_metrics(metrics, None)
+        run.records = runs.repair_metrics(metrics, None)
     if saved is None:
         runs.write_config(run_dir, C.to_dict(cfg))  # a fresh run: its config before its first iteration
-    elif C.to_dict(saved) != C.to_dict(cfg) and start < cfg.iterations:  # an extend: written once an iteration is done
-        records = runs.ExtendOnFirstRecord(records, lambda: runs.write_config(run_dir, C.to_dict(cfg)))
-    if start >= cfg.iterations:
-        log(f"{run_dir}: all {cfg.iterations} iterations already complete")
-        return records
-    if start > 0:
-        log(f"{run_dir}: resuming after iteration {start - 1} ({len(store)} episodes in the buffer)")
+    elif C.to_dict(saved) != C.to_dict(cfg) and run.start < cfg.iterations:  # an extend: once an iteration is done
+        run.records = runs.ExtendOnFirstRecord(run.records, lambda: runs.write_config(run_dir, C.to_dict(cfg)))
+    return run, run.start >= cfg.iterations
 
+
+def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str], None], restart: bool) -> list[dict]:
+    """``train`` with the run directory locked: resume, then the iterations left."""
+    run, complete = _resume(cfg, run_dir, log, restart)
+    if complete:
+        log(f"{run_dir}: all {cfg.iterations} iterations already complete")
+        return run.records
+    if run.start > 0:
+        log(f"{run_dir}: resuming after iteration {run.start - 1} ({len(run.store)} episodes in the buffer)")
     collect_len = C.episode_length(cfg.collect.episode_length, cfg.env)
-    n_envs = min(cfg.collect.num_envs, cfg.collect.episodes)
-    collect_envs = make_envs(cfg.env, "train", n_envs, collect_len)
+    collect_envs = make_envs(cfg.env, "train", min(cfg.collect.num_envs, cfg.collect.episodes), collect_len)
     test_settings = evaluation_settings(cfg.env, "test", cfg.eval.settings)
     envs_cache: dict = {}
     writer = _tensorboard(run_dir / TB)
-    bar = _Progress(enabled=progress, cfg=cfg, start=start, log=log)
+    bar = _Progress(enabled=progress, cfg=cfg, start=run.start, log=log)
     t_run = time.perf_counter()
     try:
-        for it in range(start, cfg.iterations):
+        for it in range(run.start, cfg.iterations):
             seed_everything(_seed(cfg.seed, it, 0))
             t_it = time.perf_counter()
-            # -- collect (Algorithm 1: sample u ~ p_train at every reset, act by CEM-MPC with the context)
-            bar.phase(it, "collect", cfg.collect.episodes * collect_len)
-            stats = RolloutStats()
-            random_actions = it == 0 and cfg.collect.random_first_iteration
-            new_eps: list[Episode] = []
-            for first in range(0, cfg.collect.episodes, n_envs):
-                count = min(n_envs, cfg.collect.episodes - first)
-                agent = make_agent(cfg, trainer, count, _seed(cfg.seed, it, 1, first), random=random_actions)
-                seeds = [_seed(cfg.seed, it, 2, first + i) for i in range(count)]
-                def on_step(n: int, c: int = count) -> None:
-                    bar.advance(n * c)
-                    if not random_actions and stats.act_calls == _ESTIMATE_AFTER:
-                        bar.estimate(stats.act_seconds / stats.act_calls / c, cfg.collect.episodes * collect_len
-                                     + eval_steps(cfg, len(test_settings)))
-
-                new_eps += rollout(collect_envs[:count], agent, collect_len, seeds, stats, on_step=on_step)
-            for ep in new_eps:
-                store.add(ep)
-            _crash_point("buffer-partial", it, lambda: TrajectoryStore(store.episodes[: len(store) - len(new_eps) + 1]).save(buffer))
-            store.save(buffer)
-            _crash_point("buffer", it)
+            new_eps, stats = _collect(run, it, collect_envs, collect_len, len(test_settings), bar)
             collect_s = time.perf_counter() - t_it
-            env_steps += stats.steps
-            # -- instruments of the model that planned this data, before it trains on it
-            t0 = time.perf_counter()
-            diagnostics = {} if random_actions else _fresh_data_instruments(cfg, trainer, new_eps, it, collect_len)
+            t0 = time.perf_counter()  # instruments of the model that planned this data, before it trains on it
+            random_actions = it == 0 and cfg.collect.random_first_iteration
+            diagnostics = {} if random_actions else _fresh_data_instruments(cfg, run.trainer, new_eps, it, collect_len)
             instrument_s = time.perf_counter() - t0
-            # -- train encoder + model
             t0 = time.perf_counter()
-            epochs = trainer.config.epochs
-            bar.phase(it, "train", epochs)
-            steps_before = trainer.steps_done
-            losses = trainer.train(store, progress=lambda e, l: bar.advance(1, **_short(l)))
+            losses = _update_model(run, bar, it, diagnostics)
             train_s = time.perf_counter() - t0
-            diagnostics.update(_training_instruments(losses, trainer.steps_done - steps_before))
-            # -- evaluate on unseen confounders (test split) and on the train split
-            t0 = time.perf_counter()
+            t0 = time.perf_counter()  # evaluate on unseen confounders (test split) and on the train split
             bar.phase(it, "evaluate", eval_steps(cfg, len(test_settings)))
-            evaluated = evaluate_protocol(cfg, trainer, it, test_settings, envs_cache, bar.advance)
+            evaluated = evaluate_protocol(cfg, run.trainer, it, test_settings, envs_cache, bar.advance)
             eval_s = time.perf_counter() - t0
             t0 = time.perf_counter()
-            test_check = _plan_check(cfg, trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
+            test_check = _plan_check(cfg, run.trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
                                      C.episode_length(cfg.eval.episode_length, cfg.env))
             diagnostics.update({f"test_{k}": v for k, v in test_check.items()})
             diagnostics["instrument_s"] = round(instrument_s + time.perf_counter() - t0, 3)
             collect_return = float(np.mean([ep.rew.sum() for ep in new_eps]))
             record: dict[str, Any] = {
                 "iteration": it,
-                "env_steps": env_steps,
-                "episodes": len(store),
-                "wall_s": round(wall_before + time.perf_counter() - t_run, 3),
+                "env_steps": run.env_steps,
+                "episodes": len(run.store),
+                "wall_s": round(run.wall_before + time.perf_counter() - t_run, 3),
                 "collect_return": collect_return,
                 **evaluated.record(default_train_return=collect_return),
                 "collect_s": round(collect_s, 3),
@@ -326,19 +316,66 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
                 **{k: v for k, v in losses[-1].items()},
                 **diagnostics,
             }
-            atomic_torch_save({"iteration": it, "trainer": trainer.state_dict(), "num_episodes": len(store),
-                               "record": record, "config": C.to_dict(cfg)}, run_dir / CHECKPOINT)
-            _crash_point("checkpoint", it)
-            append_jsonl(run_dir / METRICS, record)
-            _crash_point("metrics", it)
-            records.append(record)
-            _log_tensorboard(writer, record)
+            _finish_iteration(run, it, record, writer)
             bar.done(it, record)
     finally:
         bar.close()
         if writer is not None:
             writer.close()
-    return records
+    return run.records
+
+
+def _collect(run: _Run, it: int, envs: list, length: int, num_test_settings: int,
+             bar: "_Progress") -> tuple[list[Episode], RolloutStats]:
+    """Algorithm 1's collection: ``collect.episodes`` train-split episodes (u ~ p_train at every reset) acted by
+    CEM-MPC with the context (uniform random actions in iteration 0), batched over the envs; saved to the buffer."""
+    cfg, store = run.cfg, run.store
+    bar.phase(it, "collect", cfg.collect.episodes * length)
+    stats = RolloutStats()
+    random_actions = it == 0 and cfg.collect.random_first_iteration
+    new_eps: list[Episode] = []
+    n_envs = len(envs)
+    for first in range(0, cfg.collect.episodes, n_envs):
+        count = min(n_envs, cfg.collect.episodes - first)
+        agent = make_agent(cfg, run.trainer, count, _seed(cfg.seed, it, 1, first), random=random_actions)
+        seeds = [_seed(cfg.seed, it, 2, first + i) for i in range(count)]
+
+        def on_step(n: int, c: int = count) -> None:
+            bar.advance(n * c)
+            if not random_actions and stats.act_calls == _ESTIMATE_AFTER:
+                bar.estimate(stats.act_seconds / stats.act_calls / c, cfg.collect.episodes * length
+                             + eval_steps(cfg, num_test_settings))
+
+        new_eps += rollout(envs[:count], agent, length, seeds, stats, on_step=on_step)
+    for ep in new_eps:
+        store.add(ep)
+    buffer = run.run_dir / BUFFER
+    _crash_point("buffer-partial", it, lambda: TrajectoryStore(store.episodes[: len(store) - len(new_eps) + 1]).save(buffer))
+    store.save(buffer)
+    _crash_point("buffer", it)
+    run.env_steps += stats.steps
+    return new_eps, stats
+
+
+def _update_model(run: _Run, bar: "_Progress", it: int, diagnostics: dict[str, Any]) -> list[dict[str, float]]:
+    """Train encoder + model on the whole store; the training instruments go into ``diagnostics``."""
+    trainer = run.trainer
+    bar.phase(it, "train", trainer.config.epochs)
+    steps_before = trainer.steps_done
+    losses = trainer.train(run.store, progress=lambda e, l: bar.advance(1, **_short(l)))
+    diagnostics.update(_training_instruments(losses, trainer.steps_done - steps_before))
+    return losses
+
+
+def _finish_iteration(run: _Run, it: int, record: dict[str, Any], writer) -> None:
+    """Checkpoint, then the metrics line (the order the resume rules rely on), then TensorBoard."""
+    atomic_torch_save({"iteration": it, "trainer": run.trainer.state_dict(), "num_episodes": len(run.store),
+                       "record": record, "config": C.to_dict(run.cfg)}, run.run_dir / CHECKPOINT)
+    _crash_point("checkpoint", it)
+    append_jsonl(run.run_dir / METRICS, record)
+    _crash_point("metrics", it)
+    run.records.append(record)
+    _log_tensorboard(writer, record)
 
 
 CRASH_AT = "DOMINO_CRASH_AT"  # test hook, "<boundary>:<iteration>": SIGKILL this process at that point of train()
