@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from domino import config as C
 from domino.cli import app
-from domino.data.windows import history_from_arrays
+from domino.data.windows import ContextWindow, history_from_arrays
 from domino.training import ppo
 from domino.runs import RunDirError, load_checkpoint
 from domino.training.loop import train
@@ -121,11 +121,12 @@ def test_history_windows_equal_the_training_windows(encoder_runs):
     env = gym.make("domino/Pendulum-m-l-v0")
     runner = ppo.VecRunner([env], enc, torch.device("cpu"))
     runner.reset([3])
+    assert isinstance(runner.tracker.window, ContextWindow)  # the one (Δs, a) window type (the MPC agent's too)
     rng = np.random.default_rng(0)
     obs, acts = [runner.obs[0].copy()], []
     for t in range(14):
         h = history_from_arrays(np.array(obs), np.array(acts).reshape(t, 1), t, enc.history)
-        tr = runner.tracker
+        tr = runner.tracker.window
         assert torch.equal(tr.delta[0], h.delta) and torch.equal(tr.act[0], h.act) and torch.equal(tr.mask[0], h.mask)
         a = rng.uniform(-1, 1, (1, 1)).astype(np.float32)
         runner.step(a)
@@ -134,7 +135,7 @@ def test_history_windows_equal_the_training_windows(encoder_runs):
     ctx = runner.context()
     assert ctx.shape == (1, enc.context_size) and enc.context_size == 20  # N = 2 contexts of 10
     runner.reset([3])
-    assert float(runner.tracker.mask.sum()) == 0.0 and not torch.allclose(runner.context(), ctx)
+    assert float(runner.tracker.window.mask.sum()) == 0.0 and not torch.allclose(runner.context(), ctx)
 
 
 def test_encoder_weights_do_not_change_during_ppo(encoder_runs, tmp_path):
