@@ -126,6 +126,21 @@ def _holder(fd: int) -> str:
 
 
 @contextmanager
+def writing(run_dir: str | os.PathLike) -> Iterator[Path]:
+    """The one way a command writes a run directory: ``--out`` checked (``check_out_dir``), made, locked for the
+    block (``locked``); a directory this call created and left empty (the work was refused) is removed again."""
+    path = check_out_dir(run_dir)
+    fresh = not path.exists()
+    make_dir(path)
+    try:
+        with locked(path):
+            yield path
+    finally:
+        if fresh and path.is_dir() and not any(path.iterdir()):
+            path.rmdir()  # refused before anything was written: leave nothing behind
+
+
+@contextmanager
 def locked(run_dir: str | os.PathLike) -> Iterator[None]:
     """Hold the exclusive lock of ``run_dir`` (which must exist) for the block; RunDirError if another process
     holds it. Re-entrant within one process."""

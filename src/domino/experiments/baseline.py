@@ -40,15 +40,8 @@ def run_baseline(cfg: C.RunConfig, run_dir: str | Path, progress: bool = False,
             raise NoTrueDynamicsError(f"{cfg.env} has no true-dynamics model for the oracle agent")
     C.validate(cfg)
     C.check_device(cfg.device)
-    run_dir = runs.check_out_dir(run_dir)
-    fresh = not run_dir.exists()
-    runs.make_dir(run_dir)
-    try:
-        with runs.locked(run_dir):
-            return _run_baseline(cfg, run_dir, progress, log)
-    finally:
-        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
-            run_dir.rmdir()  # refused before anything was written: leave nothing behind
+    with runs.writing(run_dir) as path:
+        return _run_baseline(cfg, path, progress, log)
 
 
 def _run_baseline(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str], None]) -> list[dict]:

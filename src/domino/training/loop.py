@@ -199,15 +199,8 @@ def train(cfg: C.RunConfig, run_dir: str | Path, progress: bool = True, log: Cal
         raise C.ConfigError(f"{cfg.method!r} is a reference agent, not a method to train: use `domino baseline --agent {cfg.method}`")
     C.validate(cfg)
     C.check_device(cfg.device)
-    run_dir = runs.check_out_dir(run_dir)
-    fresh = not run_dir.exists()
-    runs.make_dir(run_dir)
-    try:
-        with runs.locked(run_dir):
-            return _train(cfg, run_dir, progress, log, restart)
-    finally:
-        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
-            run_dir.rmdir()  # refused before anything was written: leave nothing behind
+    with runs.writing(run_dir) as path:
+        return _train(cfg, path, progress, log, restart)
 
 
 @dataclass
