@@ -61,15 +61,8 @@ def train_ppo(cfg: PPOConfig, run_dir: str | Path, progress: bool = True, log: C
     directory's rules (lock, strict metrics, resume or refuse): domino.runs; ``restart``: start over."""
     validate_ppo(cfg)
     C.check_device(cfg.device)
-    run_dir = runs.check_out_dir(run_dir)
-    fresh = not run_dir.exists()
-    runs.make_dir(run_dir)
-    try:
-        with runs.locked(run_dir):
-            return _train_ppo(cfg, run_dir, progress, log, stop_after, restart)
-    finally:
-        if fresh and run_dir.is_dir() and not any(run_dir.iterdir()):
-            run_dir.rmdir()  # refused before anything was written: leave nothing behind
+    with runs.writing(run_dir) as path:
+        return _train_ppo(cfg, path, progress, log, stop_after, restart)
 
 
 def _open_run_dir(cfg: PPOConfig, run_dir: Path, log: Callable[[str], None],
