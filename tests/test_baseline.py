@@ -23,8 +23,9 @@ SHORT = ["collect.episode_length=10", "eval.episode_length=12"]
 
 def test_baseline_config_has_no_model_and_one_iteration():
     cfg = C.build_config("pendulum-m-l", "oracle", "fast", 3, C.parse_overrides(["model.lr=1e-3", "iterations=7"]))
-    assert cfg.model == {} and cfg.iterations == 1 and cfg.method == "oracle"
-    assert (cfg.planner.population, cfg.planner.horizon, cfg.planner.iterations, cfg.planner.elites) == (64, 15, 3, 8)
+    assert cfg.model is None and cfg.iterations == 1 and cfg.method == "oracle"  # config.yaml: model: {}
+    opt = cfg.planner.optimizer
+    assert (opt.population, opt.horizon, opt.iterations, opt.elites) == (64, 15, 3, 8)
     with pytest.raises(C.ConfigError, match="reference agent"):
         train(cfg, "unused", progress=False)
 

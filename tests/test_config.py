@@ -12,22 +12,22 @@ def test_paper_preset_is_the_appendix():
     cfg = C.build_config("pendulum-m-l", "domino", "paper")
     # appendix D.1 / D.3 / D.4 values
     assert (cfg.iterations, cfg.collect.episodes, cfg.collect.episode_length) == (10, 10, 200)
-    assert (cfg.planner.population, cfg.planner.horizon) == (200, 30)
+    assert (cfg.planner.optimizer.population, cfg.planner.optimizer.horizon) == (200, 30)
     m = cfg.model
-    assert (m["lr"], m["batch_size"], m["epochs"], m["num_heads"], m["context_dim"]) == (1e-4, 256, 50, 3, 10)
-    assert (m["history"], m["future"], m["tau_traj"], m["tau_cross"]) == (10, 5, 0.004, 0.1)
-    assert (m["hidden_size"], m["num_layers"]) == (200, 4)
+    assert (m.lr, m.batch_size, m.epochs, m.num_heads, m.context_dim) == (1e-4, 256, 50, 3, 10)
+    assert (m.history, m.future, m.tau_traj, m.tau_cross) == (10, 5, 0.004, 0.1)
+    assert (m.hidden_size, m.num_layers) == (200, 4)
     # N defaults to the number of confounders of the env
-    assert m["num_contexts"] == 2
-    assert C.build_config("crippledant-m-d", "domino", "paper").model["num_contexts"] == 3
+    assert m.num_contexts == 2
+    assert C.build_config("crippledant-m-d", "domino", "paper").model.num_contexts == 3
 
 
 def test_reference_code_preset_differs_where_the_release_does():
     ref = C.build_config("hopper-m-d", "tmcl", "reference-code")
-    assert ref.model["lr"] == 1e-3 and ref.collect.episodes == 20
+    assert ref.model.lr == 1e-3 and ref.collect.episodes == 20
     assert C.episode_length(ref.collect.episode_length, ref.env) == 500
     assert C.episode_length(ref.collect.episode_length, "halfcheetah-m-d") == 1000
-    assert (ref.planner.particles, ref.model["ensemble_size"]) == (20, 5)
+    assert (ref.planner.particles, ref.model.ensemble_size) == (20, 5)
 
 
 @pytest.mark.parametrize("preset", C.list_presets())
@@ -40,12 +40,12 @@ def test_every_preset_builds_for_every_method(preset):
 def test_overrides_keep_types_and_reject_bad_keys():
     over = C.parse_overrides(["planner.horizon=7", "model.lr=3e-4", "eval.settings=grid", "collect.episode_length=env"])
     cfg = C.build_config("pendulum-m-l", "domino", "smoke", 0, over)
-    assert cfg.planner.horizon == 7 and cfg.model["lr"] == 3e-4 and cfg.eval.settings == "grid"
+    assert cfg.planner.optimizer.horizon == 7 and cfg.model.lr == 3e-4 and cfg.eval.settings == "grid"
     assert C.episode_length(cfg.collect.episode_length, cfg.env) == 200
     bad = {
         "planner.nope=1": "valid planner keys",
         "planner.horizon=1.5": "planner.horizon: expected an integer",
-        "planner.precision=fp16": "fp32, medium, bf16",
+        "planner.precision=fp16": "fp32, high, medium, bf16",  # the agent's PRECISIONS
         "model.nope=1": "valid fields",
         "model.num_contexts=0": "num_contexts",
         "model.context_dim=0": "context_dim",
@@ -95,7 +95,7 @@ def test_issue8_options_are_validated_with_their_valid_values_and_default_to_tod
             C.build_config("pendulum-m-l", "domino", "smoke", 0, {f"model.{name}": value})
     cfg = C.build_config("pendulum-m-l", "tmcl", "smoke", 0, C.parse_overrides(
         ["model.positive=other_window", "model.head_assignment=batch_per_member", "model.holdout_fraction=0.2"]))
-    assert cfg.model["positive"] == "other_window" and cfg.model["holdout_fraction"] == 0.2
+    assert cfg.model.positive == "other_window" and cfg.model.holdout_fraction == 0.2
 
 
 def test_eval_settings_groups_is_valid_and_the_reference_code_protocol():
@@ -104,3 +104,72 @@ def test_eval_settings_groups_is_valid_and_the_reference_code_protocol():
     assert C.build_config("pendulum-m-l", "domino", "paper").eval.settings == "grid"
     with pytest.raises(C.ConfigError, match="grid, corners, groups"):
         C.build_config("pendulum-m-l", "domino", "smoke", 0, {"eval.settings": "edges"})
+
+
+# -- config.yaml files already on disk ----------------------------------------------------------------------------
+# tests/data/run_configs/*.yaml were written (runs.write_config of to_dict(build_config(...))) by the code before the
+# typed config spine (commit 1680029: RunConfig.model a dict, PlannerConfig a CEMConfig subclass); docs/paper_model's
+# is a committed run directory's. Each must load and compare equal to what the same command builds now, so the run
+# directory's "another config" check never fires on an old run directory.
+RUN_CONFIGS = {  # file -> (env, method, preset, seed, --set)
+    "tests/data/run_configs/domino-smoke.yaml": ("pendulum-m-l", "domino", "smoke", 0, []),
+    "tests/data/run_configs/ria-reference-code.yaml": ("pendulum-m-l", "ria", "reference-code", 3,
+                                                       ["model.ria_head=linear", "planner.horizon=12"]),
+    "tests/data/run_configs/tmcl-learn.yaml": ("cartpoleswingup-f-l", "tmcl", "learn", 1,
+                                               ["model.lr=1", "planner.alpha=0", "collect.episode_length=env"]),
+    "tests/data/run_configs/mino-fast.yaml": ("halfcheetah-m-d", "mino", "fast", 2,
+                                              ["model.encoder_hidden=[8,8,8]", "model.weight_decay=[0,0,0,0,0]"]),
+    "tests/data/run_configs/oracle-learn.yaml": ("pendulum-m-l", "oracle", "learn", 0, []),
+    "tests/data/run_configs/random-smoke.yaml": ("pendulum-m-l", "random", "smoke", 5, ["model.lr=1e-3"]),
+    "docs/paper_model/config.yaml": ("pendulum-m-l", "domino", "paper-model", 0, []),
+}
+# where the text written today differs from the old file: model floats given as integers on the command line were
+# kept as integers in the old model dict (``lr: 1``) and are floats now, as every other section's (``lr: 1.0``)
+TEXT_DIFFERS = {"tests/data/run_configs/tmcl-learn.yaml": {"  lr: 1": "  lr: 1.0"},
+                "tests/data/run_configs/mino-fast.yaml": {"  - 0": "  - 0.0"}}
+
+
+@pytest.mark.parametrize("path", list(RUN_CONFIGS))
+def test_old_config_yaml_loads_and_equals_what_the_same_command_builds(path):
+    from pathlib import Path
+
+    from domino.runs import config_diff
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / path).read_text()
+    saved = yaml.safe_load(text)
+    env, method, preset, seed, sets = RUN_CONFIGS[path]
+    built = C.build_config(env, method, preset, seed, C.parse_overrides(sets))
+    loaded = C.from_dict(saved)
+    assert loaded == built
+    assert config_diff(saved, C.to_dict(built)) == [] and C.to_dict(loaded) == saved  # the run-directory check
+    assert list(C.to_dict(built)) == list(saved) and all(
+        list(C.to_dict(built)[k]) == list(saved[k]) for k in saved if isinstance(saved[k], dict))  # same layout
+    expected = text
+    for old, new in TEXT_DIFFERS.get(path, {}).items():
+        expected = "\n".join(new if line == old else line for line in expected.split("\n"))
+    assert yaml.safe_dump(C.to_dict(built), sort_keys=False) == expected
+
+
+def test_one_trip_into_typed_sections():
+    from domino.methods import ModelConfig
+    from domino.planning import CEMConfig, PlannerConfig
+
+    cfg = C.build_config("pendulum-m-l", "domino", "smoke", 0, C.parse_overrides(["model.lr=1", "planner.alpha=0"]))
+    assert isinstance(cfg.model, ModelConfig) and cfg.model.method == "domino" and cfg.model.lr == 1.0
+    assert isinstance(cfg.model.lr, float) and isinstance(cfg.model.encoder_hidden, tuple)
+    assert isinstance(cfg.planner, PlannerConfig) and not isinstance(cfg.planner, CEMConfig)
+    assert isinstance(cfg.planner.optimizer, CEMConfig) and cfg.planner.optimizer.alpha == 0.0
+    assert C.build_config("pendulum-m-l", "random", "smoke").model is None
+    # one list per value, owned by the module that uses it: the agent's precisions (``high`` included)
+    assert C.build_config("pendulum-m-l", "domino", "smoke", 0, {"planner.precision": "high"}).planner.precision == "high"
+    # cross-section checks in one place: ts_inf particles per member
+    with pytest.raises(C.ConfigError, match=r"planner.particles \(3\) must be a multiple of model.ensemble_size \(2\)"):
+        C.build_config("pendulum-m-l", "domino", "smoke", 0, {"planner.particles": 3})
+    # a config changed after it was built is checked again, each value naming its key
+    cfg.planner.optimizer.alpha = 1.5
+    with pytest.raises(C.ConfigError, match=r"planner.alpha must be in \[0, 1\)"):
+        C.validate(cfg)
+    cfg.planner.optimizer.alpha, cfg.model.lr = 0.1, "x"
+    with pytest.raises(C.ConfigError, match="model.lr: expected a float, got 'x'"):
+        C.validate(cfg)

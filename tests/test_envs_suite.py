@@ -303,3 +303,14 @@ def test_describe_matches_envs():
     assert cart["splits"]["test"]["force"] == [3.0, 3.5, 16.5, 17.0]
     pend = E.describe("domino/Pendulum-m-l-v0")
     assert (pend["obs_dim"], pend["act_dim"], pend["max_episode_steps"], pend["confounders"]) == (3, 1, 200, ["mass", "length"])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_registered_dims_are_the_envs(env_id):
+    """``env_dims`` (what make_trainer reads, no env built) is what gym.make's env has."""
+    env = gym.make(env_id)
+    try:
+        assert E.env_dims(env_id) == (env.observation_space.shape[0], env.action_space.shape[0])
+        assert E.env_dims(E.env_info(env_id).alias) == E.env_dims(env_id)
+    finally:
+        env.close()

@@ -223,11 +223,12 @@ def test_invalid_planner_values_are_refused_by_build_config(values, message):
 def test_icem_values_in_the_config():
     cfg = C.build_config(PENDULUM, "domino", "smoke", overrides={"planner.kind": "icem", "planner.noise_beta": 3,
                                                                  "planner.propagation": "mean"})
-    assert cfg.planner.kind == "icem" and cfg.planner.noise_beta == 3.0 and isinstance(cfg.planner.noise_beta, float)
+    opt = cfg.planner.optimizer
+    assert opt.kind == "icem" and opt.noise_beta == 3.0 and isinstance(opt.noise_beta, float)
     assert C.from_dict(C.to_dict(cfg)) == cfg
     paper = C.build_config(PENDULUM, "domino", "paper").planner
-    assert (paper.kind, paper.execute, paper.propagation) == ("cem", "auto", "ts_inf")  # the appendix's planner
-    assert (paper.noise_beta, paper.population_decay, paper.keep_elites) == (2.0, 1.25, 0.3)
+    assert (paper.optimizer.kind, paper.optimizer.execute, paper.propagation) == ("cem", "auto", "ts_inf")  # the appendix's planner
+    assert (paper.optimizer.noise_beta, paper.optimizer.population_decay, paper.optimizer.keep_elites) == (2.0, 1.25, 0.3)
     old = C.to_dict(C.build_config(PENDULUM, "domino", "smoke"))  # a config.yaml written before these keys existed
     for key in ("kind", "noise_beta", "population_decay", "keep_elites", "execute", "propagation"):
         old["planner"].pop(key)
@@ -294,7 +295,7 @@ def test_average_propagation_is_one_trajectory_of_the_members_mean():
 
 
 def test_bad_propagation_and_particles():
-    with pytest.raises(ValueError, match="unknown propagation 'nope'; valid: ts_inf, mean, average"):
+    with pytest.raises(ValueError, match="propagation must be one of ts_inf, mean, average, got 'nope'"):
         _agent(LinearMembers([0.0, 1.0]), "nope")
     with pytest.raises(ValueError, match="multiple of ensemble_size"):
         _agent(LinearMembers([0.0, 1.0]), "ts_inf", particles=3)

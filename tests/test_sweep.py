@@ -77,7 +77,7 @@ def test_benchmark_config_replaces_the_xargs_script():
     assert names == learned | refs
     by_name = {t.run_dir.name: t.cfg for t in trials}
     assert by_name["domino-fast-s2"].iterations == 10 and by_name["oracle-fast-s0"].iterations == 1
-    assert {c.planner.population for c in by_name.values()} == {64}  # every row at the fast planner budget
+    assert {c.planner.optimizer.population for c in by_name.values()} == {64}  # every row at the fast planner budget
     assert not (ROOT / "benchmarks" / "learning_pendulum.sh").exists()
 
 

@@ -41,7 +41,7 @@ def test_visualize_smoke_run_writes_every_figure_and_the_probe(smoke_run, tmp_pa
     assert set(payload["figures"]) == {"tsne.png", "pca.png", "vary.png", "probe.png"}
     for name in (*payload["figures"], "visualize.json", "visualize.md"):
         assert (out / name).stat().st_size > 500, name
-    n = C.build_config("pendulum-m-l", "domino", "smoke").model["num_contexts"]
+    n = C.build_config("pendulum-m-l", "domino", "smoke").model.num_contexts
     assert payload["contexts"] == [f"c{i + 1}" for i in range(n)] + ["whole"] and payload["confounders"] == ["length", "mass"]
     r2 = np.array(payload["probe"]["r2"], dtype=float)
     assert r2.shape == (n + 1, 2)  # N contexts (+ the whole context) x confounders
@@ -153,7 +153,7 @@ def test_n_sensitivity_config_plans_one_run_directory_per_variant(tmp_path):
     assert set(by) == names
     for n in range(1, 5):
         t = by[f"crippledant-m-d/domino-N{n}-fast-s0"]
-        assert t.cfg.method == "domino" and t.cfg.model["num_contexts"] == n and t.variant.name == f"domino-N{n}"
+        assert t.cfg.method == "domino" and t.cfg.model.num_contexts == n and t.variant.name == f"domino-N{n}"
     assert by["crippledant-m-d/tmcl-fast-s1"].variant is None
 
 

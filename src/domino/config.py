@@ -1,15 +1,27 @@
-"""Typed run configuration, YAML presets and dotted ``--set a.b=c`` overrides, validated on load."""
+"""The typed run configuration: presets and dotted ``--set a.b=c`` overrides, parsed and validated once.
+
+A run's values take one trip: preset + ``--set`` (dotted keys) -> grouped by section, each value checked
+against its field's annotation (naming the key) -> each section built once as its typed dataclass, which
+validates itself from its owning module's valid values (``CEMConfig``: ``planning.cem``; ``PlannerConfig``:
+``planning.agent``; ``ModelConfig``: ``methods``; ``CollectConfig`` / ``EvalConfig``: here) -> the checks
+that span sections (:func:`check_run`). ``config.yaml`` is :func:`to_dict` of the result (one flat
+``planner`` section: the optimiser's keys, then the agent's); :func:`from_dict` takes the same trip back.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
 
+from domino.methods import METHODS, ModelConfig, model_config
+from domino.planning.agent import PlannerConfig
 from domino.planning.cem import CEMConfig
+from domino.training.rollout import SETTING_MODES
 
 PRESET_DIR = Path(__file__).parent / "presets"
 
@@ -21,6 +33,8 @@ class ConfigError(ValueError):
 # Reference agents that need no learned model (``domino baseline``): CEM on the env's true dynamics at
 # the run's planner budget (the ceiling at that budget) and uniform random actions (the floor).
 BASELINE_AGENTS: tuple[str, ...] = ("oracle", "random")
+DEVICES = ("cpu", "cuda")
+EPISODE_LENGTHS = ("env", "reference")  # besides a number of steps: the env's step limit, the release's length
 
 
 def is_baseline(method: str) -> bool:
@@ -31,10 +45,6 @@ def is_baseline(method: str) -> bool:
 def canonical_method(name: str) -> str:
     """A method or reference-agent name, case-insensitive (``DOMINO`` -> ``domino``); ConfigError with a
     "did you mean" for a near miss."""
-    import difflib
-
-    from domino.methods import METHODS
-
     valid = (*METHODS, *BASELINE_AGENTS)
     key = str(name).strip().lower().replace("_", "-")
     if key in valid:
@@ -48,8 +58,6 @@ def canonical_method(name: str) -> str:
 def closest(name: str, valid: "tuple[str, ...] | list[str]", what: str) -> str:
     """``name`` among ``valid``, case-insensitive (``ORACLE`` -> ``oracle``); ConfigError with a "did you mean" for
     a near miss and the valid names otherwise."""
-    import difflib
-
     key = str(name).strip().lower().replace("_", "-")
     lowered = {v.lower(): v for v in valid}
     if key in lowered:
@@ -64,6 +72,10 @@ def canonical_agent(name: str) -> str:
     return closest(name, BASELINE_AGENTS, "agent")
 
 
+def _episode_length_ok(value: Any) -> bool:
+    return (isinstance(value, int) and not isinstance(value, bool) and value >= 1) or value in EPISODE_LENGTHS
+
+
 @dataclass
 class CollectConfig:
     """Data collection per iteration (Algorithm 1, 'collect training samples')."""
@@ -73,21 +85,17 @@ class CollectConfig:
     num_envs: int = 10  # episodes collected in parallel (planning batched across them)
     random_first_iteration: bool = True  # iteration 0 acts uniformly at random (release)
 
+    def __post_init__(self) -> None:
+        self.validate()
 
-@dataclass
-class PlannerConfig(CEMConfig):
-    """CEM-MPC: CEM's values (appendix D.1: 200 candidates, horizon 30; the rest from the release) + the agent's.
-
-    ``kind`` (cem | icem), ``noise_beta``, ``population_decay``, ``keep_elites`` and ``execute`` are the
-    planner's (``CEMConfig``); ``propagation`` is how the agent rolls candidates through the ensemble.
-    """
-
-    particles: int = 20  # TS-inf: particles / ensemble_size per member
-    propagation: str = "ts_inf"  # "ts_inf" (PETS particles), "mean" (one noise-free rollout per member), "average"
-    head_selection: str = "adaptive"  # "adaptive" (appendix D.4) or "average"
-    adapt_window: int = 10  # last real transitions used to pick the head
-    precision: str = "fp32"  # "fp32", "medium" (matmul precision hint) or "bf16" (bfloat16 autocast of the imagined step)
-    compile: bool = False  # torch.compile the imagined rollout
+    def validate(self) -> "CollectConfig":
+        for name in ("episodes", "num_envs"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"collect.{name} must be >= 1, got {getattr(self, name)}")
+        if not _episode_length_ok(self.episode_length):
+            raise ConfigError(f"collect.episode_length must be a positive integer, 'env' or 'reference', "
+                              f"got {self.episode_length!r}")
+        return self
 
 
 @dataclass
@@ -100,12 +108,27 @@ class EvalConfig:
     # "grid" = every combination of the test values; "corners" = every confounder's min/max only (pinned);
     # "groups" = the release's protocol: combinations of each confounder's below-/above-train-range groups,
     # values drawn from the group at each reset (Pendulum: mass, length in {0.5, 0.7} or {1.3, 1.5} -> 4 settings)
-    settings: str = "grid"
+    settings: str = "grid"  # one of domino.training.rollout.SETTING_MODES
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> "EvalConfig":
+        if self.episodes_per_setting < 1:
+            raise ConfigError(f"eval.episodes_per_setting must be >= 1, got {self.episodes_per_setting}")
+        if self.train_episodes < 0:
+            raise ConfigError(f"eval.train_episodes must be >= 0, got {self.train_episodes}")
+        if self.settings not in SETTING_MODES:
+            raise ConfigError(f"eval.settings must be one of {', '.join(SETTING_MODES)}, got {self.settings!r}")
+        if not _episode_length_ok(self.episode_length):
+            raise ConfigError(f"eval.episode_length must be a positive integer, 'env' or 'reference', "
+                              f"got {self.episode_length!r}")
+        return self
 
 
 @dataclass
 class RunConfig:
-    """Everything that defines a run; ``config.yaml`` in a run directory is this, resolved."""
+    """Everything that defines a run; ``config.yaml`` in a run directory is this, resolved (:func:`to_dict`)."""
 
     env: str = "domino/Pendulum-m-l-v0"
     method: str = "domino"
@@ -117,7 +140,24 @@ class RunConfig:
     collect: CollectConfig = field(default_factory=CollectConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
-    model: dict[str, Any] = field(default_factory=dict)  # ModelConfig fields (resolved by methods.model_config)
+    model: ModelConfig | None = field(default_factory=ModelConfig)  # None for the reference agents (no model)
+
+
+SECTIONS = ("collect", "planner", "eval", "model")
+_SCALARS = tuple(f.name for f in dataclasses.fields(RunConfig) if f.name not in SECTIONS)
+
+
+def _annotations(cls: type) -> dict[str, str]:
+    return {f.name: str(f.type) for f in dataclasses.fields(cls)}
+
+
+# every settable key of each section and its annotation; the planner's: the optimiser's, then the agent's
+_KEYS: dict[str, dict[str, str]] = {
+    "collect": _annotations(CollectConfig),
+    "planner": {**_annotations(CEMConfig), **{k: v for k, v in _annotations(PlannerConfig).items() if k != "optimizer"}},
+    "eval": _annotations(EvalConfig),
+    "model": _annotations(ModelConfig),
+}
 
 
 def list_presets(directory: Path = PRESET_DIR) -> list[str]:
@@ -170,23 +210,6 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _apply(cfg: RunConfig, key: str, value: Any) -> None:
-    """Set one dotted key on ``cfg``, keeping the field's declared type."""
-    section, _, name = key.partition(".")
-    if section == "model":
-        if not name:
-            raise ConfigError("--set model needs a field, e.g. model.lr=1e-3")
-        cfg.model[name] = value
-        return
-    target, attr = (cfg, section) if not name else (getattr(cfg, section, None), name)
-    fields = {f.name: f for f in dataclasses.fields(target)} if dataclasses.is_dataclass(target) else {}
-    if attr not in fields or dataclasses.is_dataclass(getattr(target, attr)) or "." in attr:
-        where = f"{section} keys" if name and fields else "keys"
-        valid = sorted(fields) if name and fields else [f.name for f in dataclasses.fields(RunConfig)]
-        raise ConfigError(f"unknown config key {key!r}; valid {where}: {', '.join(valid)}")
-    setattr(target, attr, coerce(key, fields[attr].type, value))
-
-
 _TYPES = {"int": int, "float": (int, float), "bool": bool, "str": str, "list": list, "dict": dict, "None": type(None)}
 _NAMES = {"int": "an integer", "float": "a float", "bool": "a boolean (true/false)", "str": "a string", "list": "a list",
           "dict": "a mapping", "None": "null"}
@@ -215,20 +238,11 @@ def coerce(key: str, annotation: str, value: Any) -> Any:
 
 def check_types(obj: Any, prefix: str = "") -> None:
     """Every field of a config dataclass (nested ones included) against its annotation (ConfigError naming the
-    dotted key); the ``model`` mapping of a RunConfig against ModelConfig's fields."""
+    dotted key); a PlannerConfig's optimiser keys are the planner section's own (``planner.horizon``)."""
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         if dataclasses.is_dataclass(value):
-            check_types(value, f"{prefix}{f.name}.")
-        elif f.name == "model" and isinstance(obj, RunConfig):
-            if not isinstance(value, dict):
-                raise ConfigError(f"model: expected a mapping of model fields, got {value!r}")
-            from domino.methods import ModelConfig
-
-            types = {mf.name: str(mf.type) for mf in dataclasses.fields(ModelConfig)}
-            for name, v in value.items():
-                if name in types:
-                    coerce(f"model.{name}", types[name], v)
+            check_types(value, prefix if isinstance(obj, PlannerConfig) else f"{prefix}{f.name}.")
         else:
             coerce(f"{prefix}{f.name}", str(f.type), value)
 
@@ -261,101 +275,139 @@ def build_config(
     seed: int = 0,
     overrides: Mapping[str, Any] | None = None,
 ) -> RunConfig:
-    """Defaults (the appendix) <- preset <- ``--set`` overrides; validated.
+    """Defaults (the appendix) <- preset <- ``--set`` overrides, parsed and validated once into a RunConfig.
 
     For the reference agents (``oracle``, ``random``) ``model.*`` values do not apply (there is no model)
     and are dropped, and ``iterations`` is 1: they are evaluated once, with the run's planner and protocol.
     """
     from domino.envs import env_info
-    from domino.envs.registry import env_class
 
     check_seed(seed)
     info = env_info(env)
     method = canonical_method(method)
-    cfg = RunConfig(env=info.id, method=method, preset=preset, seed=seed)
-    baseline = is_baseline(method)
-    for key, value in {**load_preset(preset), **(overrides or {})}.items():
-        if baseline and (key.startswith("model.") or key == "iterations"):
-            continue
-        _apply(cfg, key, value)
-    if baseline:
-        cfg.iterations = 1
-        validate(cfg)
-        check_device(cfg.device)
-        return cfg
-    # N defaults to the number of confounders of the env (reference-notes §1; appendix E.3 varies it)
-    cfg.model.setdefault("num_contexts", len(env_class(info.id).space.names))
-    validate(cfg)
+    values = {**load_preset(preset), **(overrides or {})}
+    if is_baseline(method):
+        values = {k: v for k, v in values.items() if not (k.startswith("model.") or k == "iterations")}
+        values["iterations"] = 1
+    scalars, sections = group(values)
+    cfg = _assemble({**scalars, "env": info.id, "method": method, "preset": preset, "seed": seed}, sections)
     check_device(cfg.device)
-    cfg.model = resolved_model(cfg)  # config.yaml holds every model value, not just the overrides
     return cfg
 
 
-def resolved_model(cfg: RunConfig) -> dict[str, Any]:
-    """Every ModelConfig field of the run (YAML-friendly: tuples as lists, no ``method``)."""
-    from domino.methods import model_config
+def group(values: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """Dotted keys (``{"planner.horizon": 20, "iterations": 3}``) -> (top-level values, values per section), each
+    value checked against its field's annotation (``coerce``); ConfigError naming an unknown or malformed key."""
+    scalars: dict[str, Any] = {}
+    sections: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
+    top = {f.name: str(f.type) for f in dataclasses.fields(RunConfig)}
+    for key, value in values.items():
+        section, _, name = key.partition(".")
+        if section in SECTIONS and name and "." not in name:
+            if section == "model" and name not in _KEYS["model"]:
+                valid = sorted(_KEYS["model"])
+                raise ConfigError(f"unknown model field(s) {name}; valid fields: {', '.join(valid)}")
+            if name not in _KEYS[section]:
+                raise ConfigError(f"unknown config key {key!r}; valid {section} keys: {', '.join(sorted(_KEYS[section]))}")
+            sections[section][name] = coerce(key, _KEYS[section][name], value)
+        elif section == "model" and not name:
+            raise ConfigError("--set model needs a field, e.g. model.lr=1e-3")
+        elif key in _SCALARS:
+            scalars[key] = coerce(key, top[key], value)
+        else:
+            where, valid = ((f"{section} keys", sorted(_KEYS[section])) if section in SECTIONS and name
+                            else ("keys", list(top)))
+            raise ConfigError(f"unknown config key {key!r}; valid {where}: {', '.join(valid)}")
+    return scalars, sections
 
-    full = dataclasses.asdict(model_config(cfg.method, **cfg.model))
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in full.items() if k != "method"}
+
+def _section(name: str, build: Any) -> Any:
+    """``build()``, its ValueError a ConfigError naming the section's key (``planner.alpha must be ...``)."""
+    try:
+        return build()
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        msg = str(exc).splitlines()[0]
+        if name == "planner" and not msg.startswith("planner."):
+            msg = f"planner.{msg}"
+        raise ConfigError(msg) from exc
+
+
+def _planner(values: Mapping[str, Any]) -> PlannerConfig:
+    """The flat planner section -> PlannerConfig (its optimiser's keys -> its CEMConfig), each validated once."""
+    own = PlannerConfig.agent_fields()
+    optimizer = _section("planner", lambda: CEMConfig(**{k: v for k, v in values.items() if k not in own}))
+    return _section("planner", lambda: PlannerConfig(optimizer, **{k: v for k, v in values.items() if k in own}))
+
+
+def _model(method: str, env: str, values: Mapping[str, Any]) -> ModelConfig | None:
+    """The method's ModelConfig from its section's values (None for a reference agent, which has none); N
+    (``num_contexts``) defaults to the env's number of confounders (reference-notes §1; appendix E.3 varies it)."""
+    if is_baseline(method):
+        if values:
+            raise ConfigError(f"the {method!r} agent has no model, but the config has model values")
+        return None
+    values = dict(values)
+    if "num_contexts" not in values:
+        from domino.envs.registry import env_class
+
+        values["num_contexts"] = len(env_class(env).space.names)
+    return _section("model", lambda: model_config(method, **values))
+
+
+def _assemble(scalars: Mapping[str, Any], sections: Mapping[str, Mapping[str, Any]]) -> RunConfig:
+    """A RunConfig from checked values: each section built (and so validated) once, then :func:`check_run`."""
+    method = scalars.get("method", RunConfig.method)
+    if method not in METHODS and not is_baseline(method):
+        raise ConfigError(f"unknown method {method!r}; valid methods: {', '.join(METHODS)} "
+                          f"(reference agents: {', '.join(BASELINE_AGENTS)})")
+    cfg = RunConfig(
+        **scalars,
+        collect=CollectConfig(**sections.get("collect", {})),
+        planner=_planner(sections.get("planner", {})),
+        eval=EvalConfig(**sections.get("eval", {})),
+        model=_model(method, scalars.get("env", RunConfig.env), sections.get("model", {})),
+    )
+    check_run(cfg)
+    return cfg
+
+
+def check_run(cfg: RunConfig) -> None:
+    """The checks that span fields or sections, in one place (each section checks its own values)."""
+    check_seed(cfg.seed)
+    for key in ("iterations", "torch_threads"):
+        if getattr(cfg, key) < 1:
+            raise ConfigError(f"{key} must be >= 1, got {getattr(cfg, key)}")
+    if cfg.device not in DEVICES:
+        raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {cfg.device!r}")
+    if is_baseline(cfg.method):
+        if cfg.model is not None:
+            raise ConfigError(f"the {cfg.method!r} agent has no model, but the config has model values")
+        return
+    if cfg.method not in METHODS:
+        raise ConfigError(f"unknown method {cfg.method!r}; valid methods: {', '.join(METHODS)} "
+                          f"(reference agents: {', '.join(BASELINE_AGENTS)})")
+    if not isinstance(cfg.model, ModelConfig):
+        raise ConfigError(f"model: expected the {cfg.method!r} model's values, got {cfg.model!r}")
+    if cfg.model.method != cfg.method:
+        raise ConfigError(f"model.method ({cfg.model.method!r}) must equal the run's method ({cfg.method!r})")
+    p, e = cfg.planner, cfg.model.ensemble_size
+    if p.propagation == "ts_inf" and p.particles % e:
+        raise ConfigError(f"planner.particles ({p.particles}) must be a multiple of model.ensemble_size ({e}) "
+                          f"with planner.propagation ts_inf (particles / ensemble_size per member)")
 
 
 def validate(cfg: RunConfig) -> None:
-    """Raise ConfigError for values that cannot run (wrong types first, each naming its key)."""
-    from domino.methods import METHODS, model_config
-
+    """Every value of ``cfg`` (for a config changed after it was built): types (each naming its key), each
+    section's own checks, then :func:`check_run`; ConfigError."""
     check_types(cfg)
-    check_seed(cfg.seed)
-    if is_baseline(cfg.method):
-        if cfg.model:
-            raise ConfigError(f"the {cfg.method!r} agent has no model, but the config has model values")
-    else:
-        try:
-            model_config(cfg.method, **cfg.model)
-        except (TypeError, ValueError) as exc:
-            msg = str(exc).splitlines()[0]
-            if cfg.method not in METHODS:
-                msg = f"unknown method {cfg.method!r}; valid methods: {', '.join(METHODS)} (reference agents: {', '.join(BASELINE_AGENTS)})"
-            raise ConfigError(msg) from exc
-    positive = {
-        "iterations": cfg.iterations, "torch_threads": cfg.torch_threads,
-        "collect.episodes": cfg.collect.episodes, "collect.num_envs": cfg.collect.num_envs,
-        "planner.population": cfg.planner.population, "planner.horizon": cfg.planner.horizon,
-        "planner.iterations": cfg.planner.iterations, "planner.elites": cfg.planner.elites,
-        "planner.particles": cfg.planner.particles, "planner.adapt_window": cfg.planner.adapt_window,
-        "eval.episodes_per_setting": cfg.eval.episodes_per_setting,
-    }
-    for key, value in positive.items():
-        if value < 1:
-            raise ConfigError(f"{key} must be >= 1, got {value}")
-    if cfg.eval.train_episodes < 0:
-        raise ConfigError(f"eval.train_episodes must be >= 0, got {cfg.eval.train_episodes}")
-    if cfg.planner.elites > cfg.planner.population:
-        raise ConfigError(f"planner.elites ({cfg.planner.elites}) must be <= planner.population ({cfg.planner.population})")
-    if not 0.0 <= cfg.planner.alpha < 1.0:
-        raise ConfigError(f"planner.alpha must be in [0, 1), got {cfg.planner.alpha}")
-    if not cfg.planner.init_var > 0.0:
-        raise ConfigError(f"planner.init_var must be > 0, got {cfg.planner.init_var}")
-    if not cfg.planner.noise_beta >= 0.0:
-        raise ConfigError(f"planner.noise_beta must be >= 0 (0 = white noise), got {cfg.planner.noise_beta}")
-    if not cfg.planner.population_decay >= 1.0:
-        raise ConfigError(f"planner.population_decay must be >= 1 (1 = no decay), got {cfg.planner.population_decay}")
-    if not 0.0 <= cfg.planner.keep_elites <= 1.0:
-        raise ConfigError(f"planner.keep_elites must be a fraction in [0, 1], got {cfg.planner.keep_elites}")
-    choices = {
-        "planner.head_selection": (cfg.planner.head_selection, ("adaptive", "average")),
-        "planner.kind": (cfg.planner.kind, ("cem", "icem")),
-        "planner.execute": (cfg.planner.execute, ("auto", "best", "mean")),
-        "planner.propagation": (cfg.planner.propagation, ("ts_inf", "mean", "average")),
-        "planner.precision": (cfg.planner.precision, ("fp32", "medium", "bf16")),
-        "eval.settings": (cfg.eval.settings, ("grid", "corners", "groups")),
-        "device": (cfg.device, ("cpu", "cuda")),
-    }
-    for key, (value, valid) in choices.items():
-        if value not in valid:
-            raise ConfigError(f"{key} must be one of {', '.join(valid)}, got {value!r}")
-    for key, value in (("collect.episode_length", cfg.collect.episode_length), ("eval.episode_length", cfg.eval.episode_length)):
-        if not ((isinstance(value, int) and not isinstance(value, bool) and value >= 1) or value in ("env", "reference")):
-            raise ConfigError(f"{key} must be a positive integer, 'env' or 'reference', got {value!r}")
+    cfg.collect.validate()
+    cfg.eval.validate()
+    _section("planner", cfg.planner.validate)
+    if cfg.model is not None:
+        _section("model", cfg.model.validate)
+    check_run(cfg)
 
 
 # The release's episode lengths (reference-notes §1): 1000 steps, 500 for Hopper/CartPole/Pendulum.
@@ -376,32 +428,42 @@ def episode_length(setting: int | str, env_id: str) -> int:
 
 
 def to_dict(cfg: RunConfig) -> dict[str, Any]:
-    return dataclasses.asdict(cfg)
+    """``config.yaml``'s mapping: the top-level values, then each section; ``planner`` flat (the optimiser's
+    keys, then the agent's), ``model`` every ModelConfig value but ``method`` (tuples as lists; ``{}``: no model)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if f.name == "planner":
+            out[f.name] = {**dataclasses.asdict(value.optimizer),
+                           **{k: getattr(value, k) for k in PlannerConfig.agent_fields()}}
+        elif f.name == "model":
+            full = {} if value is None else dataclasses.asdict(value)
+            out[f.name] = {k: list(v) if isinstance(v, tuple) else v for k, v in full.items() if k != "method"}
+        elif dataclasses.is_dataclass(value):
+            out[f.name] = dataclasses.asdict(value)
+        else:
+            out[f.name] = value
+    return out
 
 
 def from_dict(data: Mapping[str, Any]) -> RunConfig:
-    """Inverse of ``to_dict`` (for ``config.yaml``); unknown keys are an error."""
-    data = dict(data)
-    classes = {"collect": CollectConfig, "planner": PlannerConfig, "eval": EvalConfig}
-    for f in dataclasses.fields(RunConfig):  # types before construction (PlannerConfig's __post_init__ converts)
-        if f.name in classes and isinstance(data.get(f.name), Mapping):
-            section = {g.name: g for g in dataclasses.fields(classes[f.name])}
-            for key, value in data[f.name].items():
-                if key in section:
-                    coerce(f"{f.name}.{key}", str(section[key].type), value)
-        elif f.name not in classes and f.name != "model" and f.name in data:
-            coerce(f.name, str(f.type), data[f.name])
-    try:
-        sections = {
-            "collect": CollectConfig(**data.pop("collect", {})),
-            "planner": PlannerConfig(**data.pop("planner", {})),
-            "eval": EvalConfig(**data.pop("eval", {})),
-        }
-        cfg = RunConfig(**data, **sections)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"invalid config: {exc}") from exc
-    validate(cfg)
-    return cfg
+    """Inverse of ``to_dict`` (for ``config.yaml``), the same trip as ``build_config``'s: every value checked
+    against its annotation, each section built once; unknown keys are an error. A key missing from an older
+    file takes its default (the planner's and model's as ``build_config`` resolves them)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"invalid config: expected a mapping, got {type(data).__name__}")
+    unknown = [k for k in data if k not in _SCALARS and k not in SECTIONS]
+    if unknown:
+        raise ConfigError(f"invalid config: unknown key(s) {', '.join(map(str, unknown))}; valid keys: "
+                          f"{', '.join(f.name for f in dataclasses.fields(RunConfig))}")
+    flat: dict[str, Any] = {k: v for k, v in data.items() if k in _SCALARS}
+    for name in SECTIONS:
+        section = data.get(name) or {}
+        if not isinstance(section, Mapping):
+            raise ConfigError(f"invalid config: {name} must be a mapping, got {section!r}")
+        flat.update({f"{name}.{k}": v for k, v in section.items()})
+    scalars, sections = group(flat)
+    return _assemble(scalars, sections)
 
 
 def preset_table(env: str = "domino/HalfCheetah-m-d-v0", method: str = "domino") -> str:

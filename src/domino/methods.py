@@ -117,6 +117,7 @@ class ModelConfig:
             value = getattr(self, name)
             if isinstance(value, list):
                 setattr(self, name, tuple(value))
+        self.validate()  # once, here; WorldModel checks again (a config changed after construction)
 
     # ---- derived parts -------------------------------------------------------------------
     @property
@@ -244,7 +245,7 @@ _PRESETS: dict[str, dict[str, Any]] = {
 
 
 def model_config(method: str, /, **overrides: Any) -> ModelConfig:
-    """The method's preset plus ``overrides`` (field name -> value), validated (ValueError)."""
+    """The method's preset plus ``overrides`` (field name -> value), validated (ValueError naming the field)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; valid methods: {', '.join(METHODS)}")
     names = {f.name for f in dataclasses.fields(ModelConfig)}
@@ -255,4 +256,4 @@ def model_config(method: str, /, **overrides: Any) -> ModelConfig:
     if overrides.pop("method", method) != method:
         raise ValueError("model.method must equal the run's method")
     values = {**_PRESETS[method], **overrides}
-    return ModelConfig(method=method, **values).validate()
+    return ModelConfig(method=method, **values)  # validated by its construction

@@ -37,6 +37,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from domino.planning.agent import PlannerConfig
 from domino.planning.cem import CEMConfig
 from domino.planning.search import evaluations_per_step
 
@@ -76,8 +77,11 @@ def env_budget(env_id: str, quick: bool = False) -> tuple[int, str]:
 
 
 def planner_config(spec: dict[str, Any], base: Any = None) -> Any:
-    """A planner config from ``spec`` (CEMConfig fields) over ``base`` (a CEMConfig / PlannerConfig; default CEMConfig())."""
+    """A planner config from ``spec`` (CEMConfig fields) over ``base`` (a CEMConfig, or a PlannerConfig whose
+    optimiser it replaces; default CEMConfig())."""
     base = base if base is not None else CEMConfig()
+    if isinstance(base, PlannerConfig):
+        return dataclasses.replace(base, optimizer=dataclasses.replace(base.optimizer, **spec))
     return dataclasses.replace(base, **spec)
 
 
@@ -213,11 +217,11 @@ def run(
                     cfg = dataclasses.replace(model["cfg"], planner=planner_config(spec, model["cfg"].planner))
                     agent = model["make_agent"](cfg, len(env_list), seed, env_list)
                     ret, wall, plan_ms = _play(env_list, agent, steps, _seeds(len(env_list)))
-                    row = _row(name, cfg.planner, agent.evaluations_per_candidate_step,
+                    row = _row(name, cfg.planner.optimizer, agent.evaluations_per_candidate_step,
                                ret, keys, wall, plan_ms, steps, spec == PAPER)
                     row.update(method=model["cfg"].method, run_dir=str(model_dir), run_seed=model["cfg"].seed)
                     entry["rows"].append(row)
-                    say(f"  {row['agent']} {label(cfg.planner):28s} {row['evaluations_per_step']:>7} evals/step "
+                    say(f"  {row['agent']} {label(cfg.planner.optimizer):28s} {row['evaluations_per_step']:>7} evals/step "
                         f"return {np.mean(ret):9.1f}  ({wall:.0f} s)")
             for env in env_list:
                 env.close()

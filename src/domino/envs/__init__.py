@@ -13,6 +13,7 @@ from domino.envs.registry import (
     UnknownEnvError,
     describe,
     describe_all,
+    env_dims,
     env_info,
     get_model_spec,
     get_reward_fn,
@@ -39,6 +40,6 @@ def make(env_id: str, **kwargs) -> gym.Env:
 
 __all__ = [
     "ENV_IDS", "ENVS", "ConfounderError", "ConfounderSpace", "EnvInfo", "ModelSpec",
-    "UnknownEnvError", "env_info", "environment_key", "get_model_spec", "get_reward_fn",
+    "UnknownEnvError", "env_dims", "env_info", "environment_key", "get_model_spec", "get_reward_fn",
     "get_termination_fn", "make", "describe", "describe_all",
 ]

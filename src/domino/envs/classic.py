@@ -235,6 +235,8 @@ registry.add(
         reward_fn=cartpole_swingup_reward,
         termination_fn=cartpole_swingup_termination,
         reward_dims=(2,),
+        obs_dim=5,
+        act_dim=1,
     )
 )
 registry.add(
@@ -244,5 +246,7 @@ registry.add(
         max_episode_steps=200,
         reward_fn=pendulum_reward,
         reward_dims=(0, 1, 2),
+        obs_dim=3,
+        act_dim=1,
     )
 )

@@ -343,11 +343,11 @@ def crippled_half_cheetah_reward(obs: torch.Tensor, act: torch.Tensor, next_obs:
 _M = "domino.envs.locomotion:"
 _CHEETAH_SPEC = ModelSpec(absolute_target_dims=(0,), angle_dims=(2,), dropped_input_dims=(0,))
 for _info in (
-    EnvInfo("domino/HalfCheetah-m-d-v0", _M + "HalfCheetahEnv", 1000, half_cheetah_reward, None, _CHEETAH_SPEC, reward_dims=(0,)),
-    EnvInfo("domino/Ant-m-d-v0", _M + "AntEnv", 1000, ant_reward, None, ModelSpec(absolute_target_dims=(0,)), reward_dims=(0,)),
-    EnvInfo("domino/Hopper-m-d-v0", _M + "HopperEnv", 500, hopper_reward, None, ModelSpec(), reward_dims=(5,)),
-    EnvInfo("domino/SlimHumanoid-m-d-v0", _M + "SlimHumanoidEnv", 1000, slim_humanoid_reward, None, ModelSpec(), reward_dims=(0, 22)),
-    EnvInfo("domino/CrippledAnt-m-d-v0", _M + "CrippledAntEnv", 1000, crippled_ant_reward, None, ModelSpec(), reward_dims=(38,)),
+    EnvInfo("domino/HalfCheetah-m-d-v0", _M + "HalfCheetahEnv", 1000, half_cheetah_reward, None, _CHEETAH_SPEC, reward_dims=(0,), obs_dim=18, act_dim=6),
+    EnvInfo("domino/Ant-m-d-v0", _M + "AntEnv", 1000, ant_reward, None, ModelSpec(absolute_target_dims=(0,)), reward_dims=(0,), obs_dim=28, act_dim=8),
+    EnvInfo("domino/Hopper-m-d-v0", _M + "HopperEnv", 500, hopper_reward, None, ModelSpec(), reward_dims=(5,), obs_dim=11, act_dim=3),
+    EnvInfo("domino/SlimHumanoid-m-d-v0", _M + "SlimHumanoidEnv", 1000, slim_humanoid_reward, None, ModelSpec(), reward_dims=(0, 22), obs_dim=45, act_dim=17),
+    EnvInfo("domino/CrippledAnt-m-d-v0", _M + "CrippledAntEnv", 1000, crippled_ant_reward, None, ModelSpec(), reward_dims=(38,), obs_dim=41, act_dim=8),
     EnvInfo(
         "domino/CrippledHalfCheetah-m-d-v0",
         _M + "CrippledHalfCheetahEnv",
@@ -356,6 +356,8 @@ for _info in (
         None,
         ModelSpec(absolute_target_dims=(0, 18), angle_dims=(2,), dropped_input_dims=(0, 18)),
         reward_dims=(0, 18),
+        obs_dim=19,
+        act_dim=6,
     ),
 ):
     add(_info)

@@ -41,6 +41,8 @@ class EnvInfo:
     model_spec: ModelSpec = field(default_factory=ModelSpec)
     kwargs: dict = field(default_factory=dict)
     reward_dims: tuple[int, ...] = ()  # the observation dims the reward reads (the instruments' k-step error)
+    obs_dim: int = 0  # the observation and action sizes, declared (0: read from an instance, ``env_dims``)
+    act_dim: int = 0
 
     @property
     def alias(self) -> str:
@@ -85,6 +87,19 @@ def get_termination_fn(env_id: str) -> TerminationFn | None:
 
 def get_model_spec(env_id: str) -> ModelSpec:
     return env_info(env_id).model_spec
+
+
+def env_dims(env_id: str) -> tuple[int, int]:
+    """(obs_dim, act_dim) of an id or alias as registered, without building the env (one that declares none:
+    from an instance of its class)."""
+    info = env_info(env_id)
+    if info.obs_dim and info.act_dim:
+        return info.obs_dim, info.act_dim
+    env = env_class(info.id)(**info.kwargs)
+    try:
+        return int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+    finally:
+        env.close()
 
 
 def env_class(env_id: str) -> type:

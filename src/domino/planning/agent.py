@@ -36,7 +36,9 @@ transitions is the amount of real data the context itself is computed from.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
+from dataclasses import dataclass, field
 from typing import Iterator, Sequence
 
 import numpy as np
@@ -54,6 +56,52 @@ PROPAGATIONS = ("ts_inf", "mean", "average")
 # precision -> float32 matmul precision while planning; "bf16" keeps fp32 matmuls but runs the model's
 # imagined steps under bfloat16 autocast (on this CPU build, "medium" leaves bmm/mm in fp32: measured)
 PRECISIONS = {"fp32": "highest", "high": "high", "medium": "medium", "bf16": "highest"}
+
+
+def check_options(particles: int, propagation: str, head_selection: str, adapt_window: int, precision: str) -> None:
+    """Raise ValueError naming the field and its valid values (``PROPAGATIONS``, ``HEAD_SELECTIONS``,
+    ``PRECISIONS``) for an agent option that cannot run; the one check of these values (``PlannerConfig``
+    and ``MPCAgent`` both call it; the multiple of the ensemble size needs the model: the agent's)."""
+    for name, value, valid in (("propagation", propagation, PROPAGATIONS),
+                               ("head_selection", head_selection, HEAD_SELECTIONS),
+                               ("precision", precision, tuple(PRECISIONS))):
+        if value not in valid:
+            raise ValueError(f"{name} must be one of {', '.join(valid)}, got {value!r}")
+    for name, value in (("particles", particles), ("adapt_window", adapt_window)):
+        if value < 1:
+            raise ValueError(f"{name} must be >= 1, got {value}")
+
+
+@dataclass
+class PlannerConfig:
+    """CEM-MPC: the optimiser's values (``optimizer``, a :class:`CEMConfig`: CEM or iCEM; appendix D.1: 200
+    candidates, horizon 30; the rest from the release) and how the agent imagines and scores candidates.
+
+    In ``config.yaml``, presets and ``--set`` the two are one flat ``planner`` section (``planner.horizon``,
+    ``planner.particles``): ``domino.config`` routes each key to its owner.
+    """
+
+    optimizer: CEMConfig = field(default_factory=CEMConfig)
+    particles: int = 20  # TS-inf: particles / ensemble_size per member
+    propagation: str = "ts_inf"  # "ts_inf" (PETS particles), "mean" (one noise-free rollout per member), "average"
+    head_selection: str = "adaptive"  # "adaptive" (appendix D.4) or "average"
+    adapt_window: int = 10  # last real transitions used to pick the head
+    precision: str = "fp32"  # "fp32", "high"/"medium" (matmul precision hints) or "bf16" (bfloat16 autocast of the imagined step)
+    compile: bool = False  # torch.compile the imagined rollout
+
+    def __post_init__(self) -> None:
+        check_options(self.particles, self.propagation, self.head_selection, self.adapt_window, self.precision)
+
+    def validate(self) -> "PlannerConfig":
+        """Every value again (the optimiser's included), for a config changed after construction; return self."""
+        self.optimizer.validate()
+        self.__post_init__()
+        return self
+
+    @classmethod
+    def agent_fields(cls) -> tuple[str, ...]:
+        """The agent's own field names (not the optimiser's), in order."""
+        return tuple(f.name for f in dataclasses.fields(cls) if f.name != "optimizer")
 
 
 def _backend_precisions() -> dict[tuple[str, str], str]:
@@ -116,23 +164,15 @@ class MPCAgent:
         device: str | torch.device | None = None,
         action_low: float = -1.0,
         action_high: float = 1.0,
-        propagation: str | None = None,
+        propagation: str = "ts_inf",
     ) -> None:
         check_model(model)
-        propagation = propagation if propagation is not None else getattr(cem, "propagation", "ts_inf")
-        if propagation not in PROPAGATIONS:
-            raise ValueError(f"unknown propagation {propagation!r}; valid: {', '.join(PROPAGATIONS)}")
-        if head_selection not in HEAD_SELECTIONS:
-            raise ValueError(f"unknown head_selection {head_selection!r}; valid: {', '.join(HEAD_SELECTIONS)}")
-        if precision not in PRECISIONS:
-            raise ValueError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
+        check_options(particles, propagation, head_selection, adapt_window, precision)
         if num_envs < 1 or act_dim < 1:
             raise ValueError(f"num_envs and act_dim must be >= 1, got {num_envs}, {act_dim}")
         e = int(model.ensemble_size)
-        if propagation == "ts_inf" and (particles < 1 or particles % e):
+        if propagation == "ts_inf" and particles % e:
             raise ValueError(f"particles ({particles}) must be a positive multiple of ensemble_size ({e})")
-        if adapt_window < 1:
-            raise ValueError(f"adapt_window must be >= 1, got {adapt_window}")
         if not action_low < action_high:
             raise ValueError(f"need action_low < action_high, got [{action_low}, {action_high}]")
         self.model, self.reward_fn, self.termination_fn = model, reward_fn, termination_fn
@@ -154,6 +194,16 @@ class MPCAgent:
                                 device=self.device)  # [B, T, A] warm start
         self._planner_state = None  # what the planner carries between control steps (iCEM: kept elites)
         self.last_plan: PlanResult | None = None
+
+    @classmethod
+    def from_config(cls, model: PlanningModel, reward_fn: RewardFn, termination_fn: TerminationFn | None,
+                    planner: PlannerConfig, num_envs: int, act_dim: int, seed: int = 0, **kwargs) -> "MPCAgent":
+        """The agent of a run's ``planner`` section (its optimiser and its options); ``kwargs``: ``generator``,
+        ``device``, ``action_low``, ``action_high``."""
+        return cls(model, reward_fn, termination_fn, planner.optimizer, num_envs=num_envs, act_dim=act_dim,
+                   particles=planner.particles, head_selection=planner.head_selection,
+                   adapt_window=planner.adapt_window, seed=seed, precision=planner.precision,
+                   compile=planner.compile, propagation=planner.propagation, **kwargs)
 
     # -- buffers -----------------------------------------------------------------------------
     def _ensure(self, obs_dim: int) -> None:
@@ -271,7 +321,7 @@ class MPCAgent:
     @precision.setter
     def precision(self, value: str) -> None:
         if value not in PRECISIONS:
-            raise ValueError(f"unknown precision {value!r}; valid: {', '.join(PRECISIONS)}")
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {value!r}")
         self.rollout.precision = value
 
     @property

@@ -66,35 +66,42 @@ class CEMConfig:
     execute: str = "auto"  # "best" (best sequence seen), "mean" (final mean) or "auto" (cem: mean, icem: best)
 
     def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> "CEMConfig":
+        """Raise ValueError naming the field and its valid range for a value that cannot run; return self."""
         check_config(self)
+        return self
 
 
 def check_config(config: Any) -> None:
-    """Raise ValueError naming the valid range for any planner value that cannot run."""
+    """Raise ValueError naming the valid range for any planner value that cannot run (``PLANNER_KINDS``,
+    ``EXECUTE_MODES``); the messages name the field alone (``alpha must be in [0, 1)``), a run config adds
+    its section (``planner.alpha ...``)."""
     for name in ("population", "horizon", "iterations", "elites"):
         if int(getattr(config, name)) < 1:
-            raise ValueError(f"CEMConfig.{name} must be >= 1, got {getattr(config, name)}")
+            raise ValueError(f"{name} must be >= 1, got {getattr(config, name)}")
     if config.elites > config.population:
-        raise ValueError(f"CEMConfig.elites ({config.elites}) must be <= population ({config.population})")
+        raise ValueError(f"elites ({config.elites}) must be <= population ({config.population})")
     if not 0.0 <= config.alpha < 1.0:
-        raise ValueError(f"CEMConfig.alpha must be in [0, 1), got {config.alpha}")
-    if config.init_var <= 0.0:
-        raise ValueError(f"CEMConfig.init_var must be > 0, got {config.init_var}")
+        raise ValueError(f"alpha must be in [0, 1), got {config.alpha}")
+    if not config.init_var > 0.0:
+        raise ValueError(f"init_var must be > 0, got {config.init_var}")
     kind = getattr(config, "kind", "cem")
     if kind not in PLANNER_KINDS:
-        raise ValueError(f"CEMConfig.kind must be one of {', '.join(PLANNER_KINDS)}, got {kind!r}")
+        raise ValueError(f"kind must be one of {', '.join(PLANNER_KINDS)}, got {kind!r}")
     execute = getattr(config, "execute", "auto")
     if execute not in EXECUTE_MODES:
-        raise ValueError(f"CEMConfig.execute must be one of {', '.join(EXECUTE_MODES)}, got {execute!r}")
+        raise ValueError(f"execute must be one of {', '.join(EXECUTE_MODES)}, got {execute!r}")
     beta = float(getattr(config, "noise_beta", 0.0))
     if not (beta >= 0.0 and math.isfinite(beta)):
-        raise ValueError(f"CEMConfig.noise_beta must be a finite number >= 0 (0 = white noise), got {beta}")
+        raise ValueError(f"noise_beta must be a finite number >= 0 (0 = white noise), got {beta}")
     decay = float(getattr(config, "population_decay", 1.0))
     if not (decay >= 1.0 and math.isfinite(decay)):
-        raise ValueError(f"CEMConfig.population_decay must be a finite number >= 1 (1 = no decay), got {decay}")
+        raise ValueError(f"population_decay must be a finite number >= 1 (1 = no decay), got {decay}")
     keep = float(getattr(config, "keep_elites", 0.0))
     if not 0.0 <= keep <= 1.0:
-        raise ValueError(f"CEMConfig.keep_elites must be a fraction in [0, 1], got {keep}")
+        raise ValueError(f"keep_elites must be a fraction in [0, 1], got {keep}")
 
 
 def cem_search(objective: Objective, init_mean: torch.Tensor, config: Any, generator, lower: float,

@@ -15,7 +15,7 @@ import torch
 
 from domino import config as C
 from domino.data import Episode, TrajectoryStore
-from domino.envs import env_info, get_model_spec, get_reward_fn, get_termination_fn
+from domino.envs import env_dims, env_info, get_model_spec, get_reward_fn, get_termination_fn
 from domino.envs.confounders import draw
 from domino.envs.registry import env_class
 from domino.training import instruments
@@ -43,16 +43,13 @@ from domino.runs import derive_seed as _seed
 # building blocks shared by `train` and `evaluate`
 # ----------------------------------------------------------------------------------------------
 def make_trainer(cfg: C.RunConfig):
-    """A fresh Trainer for ``cfg`` (weights initialised from ``cfg.seed``)."""
-    from domino.methods import model_config
+    """A fresh Trainer for ``cfg`` (its ModelConfig; weights initialised from ``cfg.seed``)."""
     from domino.training.trainer import Trainer
 
-    probe = gym.make(env_info(cfg.env).id)
-    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
-    probe.close()
+    obs_dim, act_dim = env_dims(cfg.env)  # as registered: no env is built
     seed_everything(cfg.seed)
-    return Trainer(model_config(cfg.method, **cfg.model), obs_dim, act_dim, get_model_spec(cfg.env),
-                   seed=cfg.seed, device=cfg.device, num_confounders=len(env_class(cfg.env).space.names))
+    return Trainer(cfg.model, obs_dim, act_dim, get_model_spec(cfg.env), seed=cfg.seed, device=cfg.device,
+                   num_confounders=len(env_class(cfg.env).space.names))
 
 
 def make_agent(cfg: C.RunConfig, trainer, num_envs: int, seed: int, random: bool = False,
@@ -66,20 +63,15 @@ def make_agent(cfg: C.RunConfig, trainer, num_envs: int, seed: int, random: bool
 
         if envs is None or len(envs) != num_envs:
             raise ValueError("the oracle agent plans on the envs it acts in: pass envs")
-        return OracleAgent(envs, cfg.planner, seed=seed, threads=cfg.torch_threads)
+        return OracleAgent(envs, cfg.planner.optimizer, seed=seed, threads=cfg.torch_threads)
     if trainer is not None:
         act_dim = trainer.world_model.act_dim
-    else:  # a model-free agent: the dims of the envs it acts in (built only when none are given)
-        act_dim = (envs[0] if envs else env_class(cfg.env)()).action_space.shape[0]
+    else:  # a model-free agent: the dims of the envs it acts in (as registered when none are given)
+        act_dim = envs[0].action_space.shape[0] if envs else env_dims(cfg.env)[1]
     if random or cfg.method == "random":
         return RandomAgent(act_dim=act_dim, num_envs=num_envs, seed=seed)
-    p = cfg.planner  # a CEMConfig with the agent's options added
-    return MPCAgent(
-        trainer.world_model, get_reward_fn(cfg.env), get_termination_fn(cfg.env), p,
-        num_envs=num_envs, act_dim=act_dim, particles=p.particles, head_selection=p.head_selection,
-        adapt_window=p.adapt_window, seed=seed, precision=p.precision, compile=p.compile,
-        propagation=p.propagation,
-    )
+    return MPCAgent.from_config(trainer.world_model, get_reward_fn(cfg.env), get_termination_fn(cfg.env),
+                                cfg.planner, num_envs=num_envs, act_dim=act_dim, seed=seed)
 
 
 @dataclass

@@ -65,8 +65,8 @@ class Trainer:
         device: str = "cpu",
         num_confounders: int = 0,
     ) -> None:
-        """``num_confounders``: the env's number of confounders k (oracle-context's context width)."""
-        config.validate()
+        """``num_confounders``: the env's number of confounders k (oracle-context's context width). ``config`` is
+        validated by its construction and again by the WorldModel (a config changed after construction)."""
         self.config = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.model_spec = model_spec
@@ -586,7 +586,7 @@ class Trainer:
     def load(cls, path: str | os.PathLike, device: str = "cpu") -> "Trainer":
         """A Trainer rebuilt from a ``save`` file (config, dims and spec come from the file)."""
         state = torch.load(path, map_location=device, weights_only=True)
-        config = ModelConfig(**state["config"]).validate()
+        config = ModelConfig(**state["config"])  # validated by its construction
         spec = ModelSpec(**{k: tuple(v) for k, v in state["model_spec"].items()})
         trainer = cls(config, state["obs_dim"], state["act_dim"], spec, seed=state["seed"], device=device,
                       num_confounders=state.get("num_confounders", 0))

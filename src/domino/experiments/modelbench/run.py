@@ -176,7 +176,7 @@ def run_modelbench(
     jobs = max(1, min(jobs if jobs is not None else min(2, os.cpu_count() or 1), len(configs)))
     any_cfg = next(iter(configs.values()))
     log(f"modelbench: {alias}, methods {', '.join(methods)}, seeds {list(seeds)}, preset {preset}, "
-        f"epochs {any_cfg.model['epochs']} in {calls} train() call(s), train data {n_train} episodes "
+        f"epochs {any_cfg.model.epochs} in {calls} train() call(s), train data {n_train} episodes "
         f"({'run buffer ' + str(buffer) if data is not None else root}), {jobs} process(es) x 1 thread")
     args = _job_args(configs, train_dir, root, calls, ks, stride)
     data_id = spec.key() if data is None else f"{Path(train_dir).resolve()}:{n_train}"
@@ -191,7 +191,7 @@ def run_modelbench(
                  "train_episodes": n_train,
                  "behaviour_policy": "even episodes uniform random in [-1, 1]; odd episodes AR(1) "
                                      f"a_t = {spec.rho} a_(t-1) + sqrt(1-{spec.rho}^2) {spec.sigma} eps, clipped"},
-        "model": {m: configs[(m, seeds[0])].model for m in methods},
+        "model": {m: C.to_dict(configs[(m, seeds[0])])["model"] for m in methods},
         "wall_s": time.perf_counter() - t_start, "jobs": jobs, "reused": reused,
         "summary": summary, "runs": results,
     }
@@ -217,7 +217,7 @@ def _check_budget(configs: dict, spec: DataSpec, calls: int, ks: Sequence[int]) 
     """Refuse, before any data is generated, a bad ``calls`` and episodes too short for the k-step errors."""
     if calls < 1:
         raise ValueError(f"--calls must be >= 1, got {calls}")
-    history = max(int(c.model.get("history", 0)) for c in configs.values())
+    history = max(int(c.model.history) for c in configs.values())
     if ks and spec.episode_length < history + max(ks):  # no k-step start in an episode: nan scores, a failing plot
         raise ValueError(f"--episode-length {spec.episode_length} is too short for the {max(ks)}-step errors: need at "
                          f"least model.history + {max(ks)} = {history + max(ks)} steps")

@@ -1,0 +1,83 @@
+env: domino/Pendulum-m-l-v0
+method: domino
+preset: smoke
+seed: 0
+iterations: 2
+torch_threads: 1
+device: cpu
+collect:
+  episodes: 2
+  episode_length: 25
+  num_envs: 2
+  random_first_iteration: true
+planner:
+  population: 16
+  horizon: 5
+  iterations: 2
+  elites: 4
+  alpha: 0.1
+  init_var: 0.25
+  kind: cem
+  noise_beta: 2.0
+  population_decay: 1.25
+  keep_elites: 0.3
+  execute: auto
+  particles: 2
+  propagation: ts_inf
+  head_selection: adaptive
+  adapt_window: 5
+  precision: fp32
+  compile: false
+eval:
+  episodes_per_setting: 1
+  episode_length: 20
+  train_episodes: 1
+  settings: corners
+model:
+  num_contexts: 2
+  context_dim: 10
+  encoder_hidden:
+  - 32
+  - 32
+  - 32
+  momentum: 0.99
+  ensemble_size: 2
+  num_heads: 3
+  hidden_size: 32
+  num_layers: 4
+  weight_decay:
+  - 2.5e-05
+  - 5.0e-05
+  - 7.5e-05
+  - 7.5e-05
+  - 0.0001
+  logvar_max_init: 0.5
+  logvar_min_init: -10.0
+  logvar_bound_coef: 0.01
+  bootstrap: true
+  backward_weight: 0.0
+  nce_weight: 1.0
+  tau_traj: 0.004
+  tau_cross: 0.1
+  num_negatives: 15
+  positive: any
+  anchor_padding: pad
+  cross_mi: clamp
+  segment_length: 10
+  head_assignment: epoch_shared
+  lr: 0.0001
+  batch_size: 32
+  epochs: 2
+  max_batches_per_epoch: 0
+  grad_clip: 0.0
+  holdout_fraction: 0.0
+  patience: 5
+  improvement_threshold: 0.01
+  history: 10
+  future: 5
+  ria_head: mlp
+  ria_pairs: 64
+  ria_group: 4
+  ria_temperature: 0.6
+  ria_dist_weight: 1.0
+  ria_relation_weight: 1.0
