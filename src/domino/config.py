@@ -289,36 +289,52 @@ def build_config(
     if is_baseline(method):
         values = {k: v for k, v in values.items() if not (k.startswith("model.") or k == "iterations")}
         values["iterations"] = 1
-    scalars, sections = group(values)
+    scalars, sections = group(values, RUN_KEYS)
     cfg = _assemble({**scalars, "env": info.id, "method": method, "preset": preset, "seed": seed}, sections)
     check_device(cfg.device)
     return cfg
 
 
-def group(values: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+@dataclass(frozen=True)
+class Keys:
+    """The settable dotted keys of a config and their annotations: top-level ``scalars``, and ``sections`` of
+    ``section.key``; ``what`` names the config in errors (``unknown PPO config key 'x'``)."""
+
+    scalars: Mapping[str, str]
+    sections: Mapping[str, Mapping[str, str]]
+    what: str = "config"
+    listed: tuple[str, ...] = ()  # the valid keys an unknown top-level key's error lists (default: the scalars)
+
+
+def group(values: Mapping[str, Any], keys: Keys | None = None) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """Dotted keys (``{"planner.horizon": 20, "iterations": 3}``) -> (top-level values, values per section), each
-    value checked against its field's annotation (``coerce``); ConfigError naming an unknown or malformed key."""
+    value checked against its field's annotation (``coerce``); ConfigError naming an unknown or malformed key.
+    ``keys``: a RunConfig's by default (``RUN_KEYS``); PPO passes its own (the same override/coerce path)."""
+    keys = keys if keys is not None else RUN_KEYS
     scalars: dict[str, Any] = {}
-    sections: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
-    top = {f.name: str(f.type) for f in dataclasses.fields(RunConfig)}
+    sections: dict[str, dict[str, Any]] = {name: {} for name in keys.sections}
     for key, value in values.items():
         section, _, name = key.partition(".")
-        if section in SECTIONS and name and "." not in name:
-            if section == "model" and name not in _KEYS["model"]:
-                valid = sorted(_KEYS["model"])
-                raise ConfigError(f"unknown model field(s) {name}; valid fields: {', '.join(valid)}")
-            if name not in _KEYS[section]:
-                raise ConfigError(f"unknown config key {key!r}; valid {section} keys: {', '.join(sorted(_KEYS[section]))}")
-            sections[section][name] = coerce(key, _KEYS[section][name], value)
-        elif section == "model" and not name:
+        if section in keys.sections and name and "." not in name:
+            valid = keys.sections[section]
+            if section == "model" and name not in valid:
+                raise ConfigError(f"unknown model field(s) {name}; valid fields: {', '.join(sorted(valid))}")
+            if name not in valid:
+                raise ConfigError(f"unknown {keys.what} key {key!r}; valid {section} keys: {', '.join(sorted(valid))}")
+            sections[section][name] = coerce(key, valid[name], value)
+        elif section == "model" and "model" in keys.sections and not name:
             raise ConfigError("--set model needs a field, e.g. model.lr=1e-3")
-        elif key in _SCALARS:
-            scalars[key] = coerce(key, top[key], value)
+        elif key in keys.scalars:
+            scalars[key] = coerce(key, keys.scalars[key], value)
         else:
-            where, valid = ((f"{section} keys", sorted(_KEYS[section])) if section in SECTIONS and name
-                            else ("keys", list(top)))
-            raise ConfigError(f"unknown config key {key!r}; valid {where}: {', '.join(valid)}")
+            where, valid = ((f"{section} keys", sorted(keys.sections[section])) if section in keys.sections and name
+                            else ("keys", list(keys.listed or keys.scalars)))
+            raise ConfigError(f"unknown {keys.what} key {key!r}; valid {where}: {', '.join(valid)}")
     return scalars, sections
+
+
+RUN_KEYS = Keys({k: v for k, v in _annotations(RunConfig).items() if k in _SCALARS}, _KEYS,
+                listed=tuple(f.name for f in dataclasses.fields(RunConfig)))
 
 
 def _section(name: str, build: Any) -> Any:
@@ -462,7 +478,7 @@ def from_dict(data: Mapping[str, Any]) -> RunConfig:
         if not isinstance(section, Mapping):
             raise ConfigError(f"invalid config: {name} must be a mapping, got {section!r}")
         flat.update({f"{name}.{k}": v for k, v in section.items()})
-    scalars, sections = group(flat)
+    scalars, sections = group(flat, RUN_KEYS)
     return _assemble(scalars, sections)
 
 

@@ -15,11 +15,12 @@ from typing import Any, Mapping
 from domino import config as C
 from domino.config import ConfigError
 from domino.envs import env_info
+from domino.training.rollout import SETTING_MODES
 
 PRESET_DIR = Path(__file__).resolve().parents[2] / "presets" / "ppo"
 OBJECTIVES = ("clip", "adaptive_kl")
-EVAL_SETTINGS = ("grid", "corners", "groups")  # domino.training.rollout.evaluation_settings
-DEVICES = ("cpu", "cuda")
+EVAL_SETTINGS = SETTING_MODES  # the valid eval.settings: domino.training.rollout.evaluation_settings's
+DEVICES = C.DEVICES
 CLASSIC_FAMILIES = ("CartPoleSwingUp", "Pendulum")  # appendix D.2: 0.5M steps; MuJoCo: 5M
 
 
@@ -116,16 +117,20 @@ def load_ppo_preset(name: str) -> dict[str, Any]:
 NOT_SETTABLE = ("kind", "env", "method", "preset", "seed", "encoder", "encoder_method", "encoder_iteration", "encoder_config")
 
 
+_SETTABLE = {f.name: str(f.type) for f in dataclasses.fields(PPOConfig) if f.name not in NOT_SETTABLE and f.name != "eval"}
+_EVAL_KEYS = {f.name: str(f.type) for f in dataclasses.fields(PPOEvalConfig)}
+# the settable keys, resolved and coerced by the model-based config's path (domino.config.group)
+PPO_KEYS = C.Keys(_SETTABLE, {"eval": _EVAL_KEYS}, "PPO config", (*_SETTABLE, *(f"eval.{k}" for k in _EVAL_KEYS)))
+
+
 def apply_override(cfg: PPOConfig, key: str, value: Any) -> None:
-    """Set one dotted key (``lr``, ``eval.every_steps``) keeping the field's declared type (``domino.config.coerce``)."""
-    section, _, name = key.partition(".")
-    target, attr = (cfg.eval, name) if section == "eval" and name else (cfg, key)
-    fields_ = {f.name: f for f in dataclasses.fields(target)}
-    if attr not in fields_ or attr in NOT_SETTABLE or attr == "eval" or "." in attr:
-        valid = [f for f in fields_ if f not in NOT_SETTABLE and f != "eval"] + ([] if target is cfg.eval else
-                                                                                [f"eval.{f.name}" for f in dataclasses.fields(PPOEvalConfig)])
-        raise ConfigError(f"unknown PPO config key {key!r}; valid keys: {', '.join(valid)}")
-    setattr(target, attr, C.coerce(key, str(fields_[attr].type), value))
+    """Set one dotted key (``lr``, ``eval.every_steps``) keeping the field's declared type: the key resolved and
+    the value coerced as a ``domino train --set`` one (``domino.config.group`` with ``PPO_KEYS``)."""
+    scalars, sections = C.group({key: value}, PPO_KEYS)
+    for name, v in scalars.items():
+        setattr(cfg, name, v)
+    for name, v in sections["eval"].items():
+        setattr(cfg.eval, name, v)
 
 
 def resolve_total_steps(value: int | str, env_id: str) -> int:
