@@ -163,9 +163,6 @@ def test_one_trip_into_typed_sections():
     assert C.build_config("pendulum-m-l", "random", "smoke").model is None
     # one list per value, owned by the module that uses it: the agent's precisions (``high`` included)
     assert C.build_config("pendulum-m-l", "domino", "smoke", 0, {"planner.precision": "high"}).planner.precision == "high"
-    # cross-section checks in one place: ts_inf particles per member
-    with pytest.raises(C.ConfigError, match=r"planner.particles \(3\) must be a multiple of model.ensemble_size \(2\)"):
-        C.build_config("pendulum-m-l", "domino", "smoke", 0, {"planner.particles": 3})
     # a config changed after it was built is checked again, each value naming its key
     cfg.planner.optimizer.alpha = 1.5
     with pytest.raises(C.ConfigError, match=r"planner.alpha must be in \[0, 1\)"):

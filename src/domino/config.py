@@ -408,10 +408,8 @@ def check_run(cfg: RunConfig) -> None:
         raise ConfigError(f"model: expected the {cfg.method!r} model's values, got {cfg.model!r}")
     if cfg.model.method != cfg.method:
         raise ConfigError(f"model.method ({cfg.model.method!r}) must equal the run's method ({cfg.method!r})")
-    p, e = cfg.planner, cfg.model.ensemble_size
-    if p.propagation == "ts_inf" and p.particles % e:
-        raise ConfigError(f"planner.particles ({p.particles}) must be a multiple of model.ensemble_size ({e}) "
-                          f"with planner.propagation ts_inf (particles / ensemble_size per member)")
+    # planner.particles as a multiple of model.ensemble_size is the MPC agent's check, at its construction (as it
+    # always was): a config that only feeds the oracle agent or a report's budget comparison may have any value
 
 
 def validate(cfg: RunConfig) -> None:
