@@ -34,12 +34,20 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import gymnasium as gym
 import numpy as np
 import torch
 
+from domino import config as C
+from domino.envs.registry import env_class  # importing domino.envs registers the envs for gym.make
+from domino.planning import OracleAgent, RandomAgent
 from domino.planning.agent import PlannerConfig
 from domino.planning.cem import CEMConfig
 from domino.planning.search import evaluations_per_step
+from domino.runs import RunDirError, load_checkpoint, load_run_config
+from domino.training.loop import make_agent, make_trainer
+from domino.training.rollout import RolloutStats, evaluation_settings, rollout
+from domino.utils import atomic_write_text
 
 OUT = "runs/bench/budget"  # the default output folder (``quick``: runs/bench/budget-quick)
 PAPER = {"kind": "cem", "population": 200, "horizon": 30, "iterations": 5, "elites": 50}
@@ -99,9 +107,6 @@ def label(cfg: Any) -> str:
 
 def settings_of(env_id: str, mode: str) -> list[tuple[str, dict[str, float]]]:
     """(split, pinned confounders) per episode: ``corners+train``, ``corners`` or ``diagonal``."""
-    from domino.envs.registry import env_class
-    from domino.training.rollout import evaluation_settings
-
     space = env_class(env_id).space
     if mode in ("corners", "corners+train"):
         out = [("test", s) for s in evaluation_settings(env_id, "test", "corners")]
@@ -121,17 +126,11 @@ def _key(split: str, setting: dict[str, float]) -> str:
 
 
 def _make_envs(env_id: str, settings: list[tuple[str, dict]], steps: int) -> list:
-    import gymnasium as gym
-
-    import domino.envs  # noqa: F401
-
     return [gym.make(env_id, split=split, max_episode_steps=steps, fixed=s) for split, s in settings]
 
 
 def _play(envs: list, agent: Any, steps: int, seeds: Sequence[int]) -> tuple[list[float], float, float]:
     """(returns per env, wall s, planning ms per control step of the batch)."""
-    from domino.training.rollout import RolloutStats, rollout
-
     stats = RolloutStats()
     t0 = time.perf_counter()
     eps = rollout(envs, agent, steps, list(seeds), stats)
@@ -167,8 +166,6 @@ def run(
     """The budget curve (see the module doc); writes budget.json / budget.md / budget.png into ``out``
     (None: nothing written). ``run_dir`` (one run directory or several) adds the learned models' rows on each
     run's env, at ``model_planners`` (default: ``planners``; the paper's budget with 20 particles is slow on a CPU)."""
-    from domino.planning import OracleAgent, RandomAgent
-
     if quick and out is not None and str(out) == OUT:
         out = OUT + "-quick"  # a smoke check never overwrites the full curve
     envs = dict(envs if envs is not None else (QUICK_ENVS if quick else ENVS))
@@ -189,48 +186,16 @@ def run(
             settings = settings_of(env_id, mode)
             keys = [_key(sp, s) for sp, s in settings]
             env_list = _make_envs(env_id, settings, steps)
-            act_dim = int(env_list[0].action_space.shape[0])
-            rand = []
-            for r in range(random_episodes):
-                ret, _, _ = _play(env_list, RandomAgent(act_dim, len(env_list), seed=seed + r), steps,
-                                  _seeds(len(env_list), r + 1))
-                rand.append(ret)
-            rand_by = dict(zip(keys, np.mean(rand, axis=0).tolist()))
-            entry = {"steps": steps, "settings": keys, "random_by_setting": rand_by,
-                     "random_mean": float(np.mean(list(rand_by.values()))), "rows": []}
+            entry = _random_floor(env_list, keys, steps, random_episodes, seed)
             say(f"{env_id}: {len(keys)} settings x {steps} steps, random {entry['random_mean']:.1f}")
-            for spec in planners:
-                cfg = planner_config(spec)
-                agent = OracleAgent(env_list, cfg, seed=seed, threads=threads)
-                try:
-                    ret, wall, plan_ms = _play(env_list, agent, steps, _seeds(len(env_list)))
-                finally:
-                    agent.close()
-                entry["rows"].append(_row("oracle", cfg, 1, ret, keys, wall, plan_ms, steps, spec == PAPER))
-                say(f"  oracle {label(cfg):28s} {entry['rows'][-1]['evaluations_per_step']:>7} evals/step "
-                    f"return {np.mean(ret):9.1f}  ({wall:.0f} s)")
+            entry["rows"] += _oracle_rows(env_list, keys, steps, planners, seed, threads, say)
             for model, model_dir in zip(models, run_dirs):
-                if model["cfg"].env != env_id:
-                    continue
-                name = f"model:{model['cfg'].method}" + (f" s{model['cfg'].seed}" if len(models) > 1 else "")
-                for spec in (model_planners if model_planners is not None else planners):
-                    cfg = dataclasses.replace(model["cfg"], planner=planner_config(spec, model["cfg"].planner))
-                    agent = model["make_agent"](cfg, len(env_list), seed, env_list)
-                    ret, wall, plan_ms = _play(env_list, agent, steps, _seeds(len(env_list)))
-                    row = _row(name, cfg.planner.optimizer, agent.evaluations_per_candidate_step,
-                               ret, keys, wall, plan_ms, steps, spec == PAPER)
-                    row.update(method=model["cfg"].method, run_dir=str(model_dir), run_seed=model["cfg"].seed)
-                    entry["rows"].append(row)
-                    say(f"  {row['agent']} {label(cfg.planner.optimizer):28s} {row['evaluations_per_step']:>7} evals/step "
-                        f"return {np.mean(ret):9.1f}  ({wall:.0f} s)")
+                if model["cfg"].env == env_id:
+                    entry["rows"] += _model_rows(model, model_dir, len(models) > 1, env_list, keys, steps,
+                                                 model_planners if model_planners is not None else planners, seed, say)
             for env in env_list:
                 env.close()
-            ref, ref_label = _normalise(entry["rows"], entry["random_mean"])
-            entry["reference"], entry["reference_label"] = ref, ref_label
-            for row in entry["rows"]:
-                row["normalised"] = (None if ref is None else
-                                     (row["mean_return"] - entry["random_mean"]) / (ref - entry["random_mean"]))
-            entry["model_summary"] = model_summary(entry["rows"])
+            _normalise_entry(entry)
             result["envs"][env_id] = entry
     finally:
         torch.set_num_threads(old_threads)
@@ -239,6 +204,66 @@ def run(
     if out is not None:
         write(result, out)
     return result
+
+
+def _random_floor(env_list: list, keys: list[str], steps: int, random_episodes: int, seed: int) -> dict:
+    """An env's entry with the uniform random agent's floor: ``random_episodes`` episodes per setting."""
+    act_dim = int(env_list[0].action_space.shape[0])
+    rand = []
+    for r in range(random_episodes):
+        ret, _, _ = _play(env_list, RandomAgent(act_dim, len(env_list), seed=seed + r), steps,
+                          _seeds(len(env_list), r + 1))
+        rand.append(ret)
+    rand_by = dict(zip(keys, np.mean(rand, axis=0).tolist()))
+    return {"steps": steps, "settings": keys, "random_by_setting": rand_by,
+            "random_mean": float(np.mean(list(rand_by.values()))), "rows": []}
+
+
+def _oracle_rows(env_list: list, keys: list[str], steps: int, planners: Sequence[dict[str, Any]], seed: int,
+                 threads: int, say: Callable[[str], None]) -> list[dict]:
+    """One row per planner: the planner on the env's own dynamics (``OracleAgent``)."""
+    rows = []
+    for spec in planners:
+        cfg = planner_config(spec)
+        agent = OracleAgent(env_list, cfg, seed=seed, threads=threads)
+        try:
+            ret, wall, plan_ms = _play(env_list, agent, steps, _seeds(len(env_list)))
+        finally:
+            agent.close()
+        rows.append(_row("oracle", cfg, 1, ret, keys, wall, plan_ms, steps, spec == PAPER))
+        say(f"  oracle {label(cfg):28s} {rows[-1]['evaluations_per_step']:>7} evals/step "
+            f"return {np.mean(ret):9.1f}  ({wall:.0f} s)")
+    return rows
+
+
+def _model_rows(model: dict, model_dir: str | Path, several: bool, env_list: list, keys: list[str], steps: int,
+                planners: Sequence[dict[str, Any]], seed: int, say: Callable[[str], None]) -> list[dict]:
+    """One row per planner: the planner driving the MPC agent on a run's trained world model (``several``: the
+    row's name carries the run's seed)."""
+    rows = []
+    name = f"model:{model['cfg'].method}" + (f" s{model['cfg'].seed}" if several else "")
+    for spec in planners:
+        cfg = dataclasses.replace(model["cfg"], planner=planner_config(spec, model["cfg"].planner))
+        agent = model["make_agent"](cfg, len(env_list), seed, env_list)
+        ret, wall, plan_ms = _play(env_list, agent, steps, _seeds(len(env_list)))
+        row = _row(name, cfg.planner.optimizer, agent.evaluations_per_candidate_step,
+                   ret, keys, wall, plan_ms, steps, spec == PAPER)
+        row.update(method=model["cfg"].method, run_dir=str(model_dir), run_seed=model["cfg"].seed)
+        rows.append(row)
+        say(f"  {row['agent']} {label(cfg.planner.optimizer):28s} {row['evaluations_per_step']:>7} evals/step "
+            f"return {np.mean(ret):9.1f}  ({wall:.0f} s)")
+    return rows
+
+
+def _normalise_entry(entry: dict) -> None:
+    """The entry's reference (the paper's CEM row, else the CEM row with the most evaluations), every row's
+    normalised score and the per-(method, planner) summary over run seeds."""
+    ref, ref_label = _normalise(entry["rows"], entry["random_mean"])
+    entry["reference"], entry["reference_label"] = ref, ref_label
+    for row in entry["rows"]:
+        row["normalised"] = (None if ref is None else
+                             (row["mean_return"] - entry["random_mean"]) / (ref - entry["random_mean"]))
+    entry["model_summary"] = model_summary(entry["rows"])
 
 
 def _row(agent: str, cfg: Any, per_candidate: int, ret: list[float], keys: list[str], wall: float, plan_ms: float,
@@ -275,10 +300,6 @@ def model_summary(rows: Sequence[dict]) -> list[dict]:
 
 
 def _load_run(run_dir: str | Path) -> dict:
-    from domino import config as C
-    from domino.runs import RunDirError, load_checkpoint, load_run_config
-    from domino.training.loop import make_agent, make_trainer
-
     cfg = load_run_config(Path(run_dir))
     if C.is_baseline(cfg.method):
         raise RunDirError(f"{str(run_dir)!r} is a {cfg.method} baseline: it has no learned model")
@@ -318,7 +339,7 @@ def format_table(result: dict) -> str:
 def plot(result: dict, path: str | Path) -> None:
     """Normalised score vs evaluations per env step (log x), one panel per env, one line per (agent, kind,
     horizon); each point is labelled population×iterations (and β for iCEM)."""
-    import matplotlib
+    import matplotlib  # heavy, and only the figure needs it: imported here
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -370,8 +391,6 @@ def plot(result: dict, path: str | Path) -> None:
 
 def write(result: dict, out: str | Path) -> None:
     """budget.json, budget.md and budget.png into ``out``."""
-    from domino.utils import atomic_write_text
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "budget.json", json.dumps(result, indent=2))

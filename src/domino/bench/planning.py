@@ -19,6 +19,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from domino.envs import get_model_spec, get_reward_fn
+from domino.methods import model_config
+from domino.models.world_model import WorldModel
 from domino.planning import CEMConfig, MPCAgent, matmul_precision, sample_candidates
 from domino.planning.search import sequences_per_iteration
 
@@ -42,10 +45,6 @@ class _Setup:
 
 def _world_model(seed: int, **overrides: Any) -> _Setup:
     """The paper-sized DOMINO world model (E 5 × 4×200 SiLU, 3 heads, N = 2 contexts of 10) for HalfCheetah."""
-    from domino.envs import get_model_spec, get_reward_fn
-    from domino.methods import model_config
-    from domino.models.world_model import WorldModel
-
     obs_dim, act_dim = 18, 6
     wm = WorldModel(model_config("domino", **overrides), obs_dim, act_dim, get_model_spec(ENV_ID),
                     generator=torch.Generator().manual_seed(seed))
@@ -156,65 +155,11 @@ def run(
         its = iterations if iterations is not None else (1 if quick else 5)
         cem = CEMConfig(population=population, horizon=horizon, iterations=its, elites=min(50, population))
         fpr = flops_per_row(setup.model)
-        rows_results = []
-        for b in num_envs:
-            obs = np.random.default_rng(seed).normal(size=(b, setup.obs_dim)).astype(np.float32)
-            rows = b * cem.population * particles  # all members: E · B · population · P/E
-            calls = cem.horizon * cem.iterations
-            gflop = fpr * rows * calls / 1e9
-            for prec in precisions:
-                for comp in compile_modes:
-                    with warnings.catch_warnings(record=True) as caught:
-                        warnings.simplefilter("always")
-                        agent = _agent(setup, cem, b, particles, prec, comp, seed)
-                        warm_s = _warm_up(agent, obs, cem)
-                        best = floor = best_cpu = floor_cpu = float("inf")
-                        for _ in range(repeats):  # alternate floor and plan, so that load drift hits both
-                            f_wall, f_cpu = _floor_ms(setup.model, rows // setup.model.ensemble_size, calls, prec, 1)
-                            floor, floor_cpu = min(floor, f_wall), min(floor_cpu, f_cpu)
-                            c0 = time.process_time()
-                            agent.act(obs)
-                            best, best_cpu = min(best, agent.plan_ms), min(best_cpu, 1e3 * (time.process_time() - c0))
-                    rows_results.append({
-                        "num_envs": b, "precision": prec, "compile": comp, "compiled": agent.compiled,
-                        "ms_per_plan": best, "ms_per_env_step": best / b, "floor_ms": floor,
-                        "ratio_to_floor": best / floor, "cpu_ms_per_plan": best_cpu, "floor_cpu_ms": floor_cpu,
-                        "cpu_ratio_to_floor": best_cpu / floor_cpu, "gflop_per_env": gflop / b,
-                        "gflops_achieved": gflop / (best / 1e3), "warmup_s": warm_s,
-                        "warnings": [str(w.message)[:200] for w in caught],
-                    })
-        fast_rows = []
-        for b in num_envs:
-            obs = np.random.default_rng(seed).normal(size=(b, setup.obs_dim)).astype(np.float32)
-            for spec in fast_planners:
-                fcfg = CEMConfig(**spec)
-                agent = _agent(setup, fcfg, b, particles, precisions[0], False, seed)
-                _warm_up(agent, obs, fcfg)
-                agent.act(obs)  # the first step of an episode: from the second on iCEM re-scores its kept elites
-                per_it = sequences_per_iteration(fcfg)  # steady state: the step timed below is not the episode's first
-                best = best_cpu = floor = float("inf")
-                for _ in range(repeats):  # alternate with the floor, as above
-                    f_wall = sum(_floor_ms(setup.model, b * n * particles // setup.model.ensemble_size, fcfg.horizon,
-                                           precisions[0], 1)[0] for n in per_it)
-                    floor = min(floor, f_wall)
-                    c0 = time.process_time()
-                    agent.act(obs)
-                    best, best_cpu = min(best, agent.plan_ms), min(best_cpu, 1e3 * (time.process_time() - c0))
-                seqs = sum(per_it)
-                fast_rows.append({
-                    "num_envs": b, "precision": precisions[0], **spec, "sequences_per_step": seqs,
-                    "evaluations_per_step": seqs * fcfg.horizon * particles, "ms_per_plan": best,
-                    "ms_per_env_step": best / b, "cpu_ms_per_plan": best_cpu, "floor_ms": floor,
-                    "ratio_to_floor": best / floor,
-                })
-        agree_b = max(num_envs)
-        agree_obs = np.random.default_rng(seed + 1).normal(size=(agree_b, setup.obs_dim)).astype(np.float32)
-        model_only = _Setup(setup.model, setup.obs_dim, setup.act_dim, lambda s, a, s2: s2[..., 0])
-        agree = []
-        for other in [p for p in precisions if p != "fp32"]:
-            for name, st in (("reward", setup), ("model_only", model_only)):
-                row = elite_agreement(_agent(st, cem, agree_b, particles, "fp32", False, seed), agree_obs, cem, seed, other)
-                agree.append({"objective": name, **row})
+        rows_results = [_paper_row(setup, cem, b, prec, comp, particles, repeats, seed, fpr)
+                        for b in num_envs for prec in precisions for comp in compile_modes]
+        fast_rows = [_fast_row(setup, CEMConfig(**spec), spec, b, particles, precisions[0], repeats, seed)
+                     for b in num_envs for spec in fast_planners]
+        agree = _agreement(setup, cem, max(num_envs), precisions, particles, seed)
         return {
             "env": ENV_ID, "obs_dim": setup.obs_dim, "act_dim": setup.act_dim, "threads": threads,
             "population": cem.population, "horizon": cem.horizon, "iterations": cem.iterations,
@@ -223,6 +168,72 @@ def run(
         }
     finally:
         torch.set_num_threads(old_threads)
+
+
+def _paper_row(setup: _Setup, cem: CEMConfig, b: int, prec: str, comp: bool, particles: int, repeats: int,
+               seed: int, fpr: int) -> dict:
+    """One (B, precision, eager/compiled) row of ``run``: the planning step beside its matmul floor."""
+    obs = np.random.default_rng(seed).normal(size=(b, setup.obs_dim)).astype(np.float32)
+    rows = b * cem.population * particles  # all members: E · B · population · P/E
+    calls = cem.horizon * cem.iterations
+    gflop = fpr * rows * calls / 1e9
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        agent = _agent(setup, cem, b, particles, prec, comp, seed)
+        warm_s = _warm_up(agent, obs, cem)
+        best = floor = best_cpu = floor_cpu = float("inf")
+        for _ in range(repeats):  # alternate floor and plan, so that load drift hits both
+            f_wall, f_cpu = _floor_ms(setup.model, rows // setup.model.ensemble_size, calls, prec, 1)
+            floor, floor_cpu = min(floor, f_wall), min(floor_cpu, f_cpu)
+            c0 = time.process_time()
+            agent.act(obs)
+            best, best_cpu = min(best, agent.plan_ms), min(best_cpu, 1e3 * (time.process_time() - c0))
+    return {
+        "num_envs": b, "precision": prec, "compile": comp, "compiled": agent.compiled,
+        "ms_per_plan": best, "ms_per_env_step": best / b, "floor_ms": floor,
+        "ratio_to_floor": best / floor, "cpu_ms_per_plan": best_cpu, "floor_cpu_ms": floor_cpu,
+        "cpu_ratio_to_floor": best_cpu / floor_cpu, "gflop_per_env": gflop / b,
+        "gflops_achieved": gflop / (best / 1e3), "warmup_s": warm_s,
+        "warnings": [str(w.message)[:200] for w in caught],
+    }
+
+
+def _fast_row(setup: _Setup, fcfg: CEMConfig, spec: dict[str, Any], b: int, particles: int, precision: str,
+              repeats: int, seed: int) -> dict:
+    """One smaller planner of ``run`` (``FAST_PLANNERS``), eager, at its steady state, beside its floor."""
+    obs = np.random.default_rng(seed).normal(size=(b, setup.obs_dim)).astype(np.float32)
+    agent = _agent(setup, fcfg, b, particles, precision, False, seed)
+    _warm_up(agent, obs, fcfg)
+    agent.act(obs)  # the first step of an episode: from the second on iCEM re-scores its kept elites
+    per_it = sequences_per_iteration(fcfg)  # steady state: the step timed below is not the episode's first
+    best = best_cpu = floor = float("inf")
+    for _ in range(repeats):  # alternate with the floor, as above
+        f_wall = sum(_floor_ms(setup.model, b * n * particles // setup.model.ensemble_size, fcfg.horizon,
+                               precision, 1)[0] for n in per_it)
+        floor = min(floor, f_wall)
+        c0 = time.process_time()
+        agent.act(obs)
+        best, best_cpu = min(best, agent.plan_ms), min(best_cpu, 1e3 * (time.process_time() - c0))
+    seqs = sum(per_it)
+    return {
+        "num_envs": b, "precision": precision, **spec, "sequences_per_step": seqs,
+        "evaluations_per_step": seqs * fcfg.horizon * particles, "ms_per_plan": best,
+        "ms_per_env_step": best / b, "cpu_ms_per_plan": best_cpu, "floor_ms": floor,
+        "ratio_to_floor": best / floor,
+    }
+
+
+def _agreement(setup: _Setup, cem: CEMConfig, agree_b: int, precisions: Sequence[str], particles: int,
+               seed: int) -> list[dict]:
+    """``elite_agreement`` of fp32 with every other precision, with the reward and with a model-only objective."""
+    agree_obs = np.random.default_rng(seed + 1).normal(size=(agree_b, setup.obs_dim)).astype(np.float32)
+    model_only = _Setup(setup.model, setup.obs_dim, setup.act_dim, lambda s, a, s2: s2[..., 0])
+    agree = []
+    for other in [p for p in precisions if p != "fp32"]:
+        for name, st in (("reward", setup), ("model_only", model_only)):
+            row = elite_agreement(_agent(st, cem, agree_b, particles, "fp32", False, seed), agree_obs, cem, seed, other)
+            agree.append({"objective": name, **row})
+    return agree
 
 
 def format_table(result: dict) -> str:
