@@ -260,8 +260,8 @@ def check_device(device: Any, key: str = "device") -> None:
     """Refuse a device this machine does not have (``device=cuda`` without a visible CUDA GPU)."""
     if device == "cpu":
         return
-    if device != "cuda":
-        raise ConfigError(f"{key} must be one of cpu, cuda, got {device!r}")
+    if device not in DEVICES:
+        raise ConfigError(f"{key} must be one of {', '.join(DEVICES)}, got {device!r}")
     import torch
 
     if not torch.cuda.is_available():

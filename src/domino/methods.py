@@ -6,6 +6,9 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from domino.data.windows import POSITIVE_MODES  # the contrastive sampler's: where an NCE positive comes from
+from domino.objectives.ria import RIA_HEADS  # the relational head kinds
+
 METHODS: tuple[str, ...] = ("vanilla", "cadm", "tmcl", "mino", "domino", "oracle-context", "ria")
 ORACLE = "oracle-context"  # privileged: the context is the env's true (normalised) confounders
 RIA = "ria"  # relational intervention (Guo et al., ICLR 2022): no environment labels, episode ids only
@@ -13,10 +16,9 @@ RIA = "ria"  # relational intervention (Guo et al., ICLR 2022): no environment l
 NCE_KINDS = ("none", "infonce", "decomposed")
 CROSS_MODES = ("clamp", "paper", "hsic")
 # named departures from the appendix (issue 8); the first value of each is the appendix's / today's behaviour
-POSITIVE_MODES = ("any", "other_window", "other_episode")
+# (POSITIVE_MODES and RIA_HEADS, imported above, are their users' lists)
 ANCHOR_PADDINGS = ("pad", "full")
 HEAD_ASSIGNMENTS = ("epoch_shared", "batch_per_member")
-RIA_HEADS = ("mlp", "linear")  # = domino.objectives.ria.RIA_HEADS
 
 METHOD_TABLE = """\
 | method | context encoder | contexts fed to the model | prediction heads | losses |

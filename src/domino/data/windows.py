@@ -10,7 +10,7 @@ import torch
 
 from domino.data.store import TrajectoryStore, confounder_vector
 
-POSITIVE_MODES = ("any", "other_window", "other_episode")  # = domino.methods.POSITIVE_MODES
+POSITIVE_MODES = ("any", "other_window", "other_episode")  # the valid model.positive (domino.methods imports it)
 
 
 def _to(obj, device: torch.device | str):
