@@ -170,3 +170,16 @@ def test_one_trip_into_typed_sections():
     cfg.planner.optimizer.alpha, cfg.model.lr = 0.1, "x"
     with pytest.raises(C.ConfigError, match="model.lr: expected a float, got 'x'"):
         C.validate(cfg)
+
+
+def test_presets_compose_by_extends(tmp_path):
+    assert C.load_preset("paper-model") == {**C.load_preset("learn"), "model.hidden_size": 200}
+    (tmp_path / "a.yaml").write_text("extends: b\nplanner:\n  horizon: 7\n")
+    (tmp_path / "b.yaml").write_text("planner:\n  horizon: 9\n  population: 32\n")
+    assert C.load_preset("a", tmp_path) == {"planner.horizon": 7, "planner.population": 32}
+    (tmp_path / "b.yaml").write_text("extends: a\n")
+    with pytest.raises(C.ConfigError, match="extends itself: a -> b -> a"):
+        C.load_preset("a", tmp_path)
+    (tmp_path / "b.yaml").write_text("extends: nope\n")
+    with pytest.raises(C.ConfigError, match="unknown preset 'nope'"):
+        C.load_preset("a", tmp_path)

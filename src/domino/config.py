@@ -164,13 +164,21 @@ def list_presets(directory: Path = PRESET_DIR) -> list[str]:
     return sorted(p.stem for p in Path(directory).glob("*.yaml"))
 
 
-def load_preset(name: str, directory: Path = PRESET_DIR, what: str = "preset") -> dict[str, Any]:
-    """A preset's dotted overrides (e.g. ``{"planner.horizon": 30}``) from ``directory/<name>.yaml``."""
+def load_preset(name: str, directory: Path = PRESET_DIR, what: str = "preset",
+                _chain: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A preset's dotted overrides (e.g. ``{"planner.horizon": 30}``) from ``directory/<name>.yaml``. A preset may
+    compose: ``extends: <preset>`` takes that preset's values first, its own over them (``paper-model`` is
+    ``learn`` with the paper's world model)."""
     path = Path(directory) / f"{name}.yaml"
     if not path.exists():
         raise ConfigError(f"unknown {what} {name!r}; valid {what}s: {', '.join(list_presets(directory))}")
+    if name in _chain:
+        raise ConfigError(f"{what} {name!r} extends itself: {' -> '.join((*_chain, name))}")
     data = yaml.safe_load(path.read_text()) or {}
-    return flatten({k: v for k, v in data.items() if k != "description"})
+    base = data.get("extends")
+    values = {} if base is None else load_preset(str(base), directory, what, (*_chain, name))
+    values.update(flatten({k: v for k, v in data.items() if k not in ("description", "extends")}))
+    return values
 
 
 def preset_description(name: str) -> str:

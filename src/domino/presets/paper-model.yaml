@@ -4,22 +4,6 @@ description: >
   episodes, the release's lr 1e-3, 50 epochs capped at 6 batches each (at most 300 Adam steps per iteration),
   iCEM 64 x 15 x 3, 8 elites, beta 0.25 with 5 particles = 1 per member (paper CEM 200 x 30 x 5, 20 particles);
   evaluation on the test corners + 4 train-split episodes. Its run time on this machine is in the README.
-iterations: 5
-collect:
-  episodes: 10
-  num_envs: 10
-planner:
-  kind: icem
-  population: 64
-  horizon: 15
-  iterations: 3
-  elites: 8
-  noise_beta: 0.25
-  particles: 5
+extends: learn
 model:
-  lr: 0.001
-  epochs: 50
-  max_batches_per_epoch: 6
-eval:
-  settings: corners
-  train_episodes: 4
+  hidden_size: 200  # the appendix's 4 x 200 (learn: 4 x 64); every other value is learn's
