@@ -185,11 +185,13 @@ def test_demo_smoke_through_the_cli(tmp_path):
         f"table: {d / 'results.md'}; learning curves: {d / 'learning_curves.png'} (and learning_curves.png in each run directory)")
     text = (d / "results.md").read_text()
     assert text.startswith("# pendulum-m-l: vanilla with oracle and random rows (preset smoke, seed 0)")
-    for row in ("| oracle | 1 | – |", "| random | 1 | – |", "| vanilla | 1 | 1 |"):
+    for row in ("| oracle ceiling: best of 3 seeds per setting | 3 | – |", "| random | 1 | – |", "| vanilla | 1 | 1 |",
+                "- test IQM over the 4 test settings (the robust statistic): vanilla "):
         assert row in text and row in res.stdout
     from domino.runs import read_metrics
 
-    assert [len(read_metrics(d / f"{m}-smoke-s0")) for m in ("vanilla", "oracle", "random")] == [2, 1, 1]
+    assert [len(read_metrics(d / name)) for name in ("vanilla-smoke-s0", "oracle-smoke-s0", "oracle-smoke-s1",
+                                                      "oracle-smoke-s2", "random-smoke-s0")] == [2, 1, 1, 1, 1]
     assert _error_line(run("demo", "--preset", "smoke", "--methods", "nope", "--out", str(out))).startswith(
         "error: unknown method 'nope'")
 

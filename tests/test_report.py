@@ -245,7 +245,9 @@ def test_demo_markdown_has_reference_rows(root: Path) -> None:
     runs = {m: d / f"{m}-demo-s0" for m in ("domino", "tmcl", "oracle", "random")}
     text = demo_markdown(runs, "pendulum-m-l demo", plot="learning_curves.png")
     assert text.startswith("# pendulum-m-l demo")
-    assert "| oracle | 1 | – | -200.0 ± 0.0 | 1 (def.) |" in text and "| random | 1 | – |" in text
+    # the demo's oracle row is the ceiling (best seed per setting; here one seed) and its IQM column comes first
+    assert "| oracle ceiling: best of 1 seed per setting | 1 | – | -200.0 (seed mean -200.0 ± 0.0) | 1 (def.) |" in text
+    assert "| random | 1 | – |" in text
     assert "| domino | 1 | 1 | -705.0 ± 0.0 | 0.50 (1 seed) |" in text  # only seed 0: the demo's runs
     assert "| tmcl | 1 | 1 | -205.0 ± 0.0 | 1.00 (1 seed) |" in text
     assert "![learning curves](learning_curves.png)" in text
@@ -263,13 +265,14 @@ def test_cli_report_prints_normalised_table(root: Path) -> None:
 
 @pytest.mark.slow
 def test_demo_smoke_runs_reference_agents(tmp_path: Path) -> None:
-    """The whole demo at the smoke preset: two methods, then oracle and random, and results.md."""
+    """The whole demo at the smoke preset: two methods, then oracle (3 seeds) and random, and results.md."""
     from domino.experiments.demo import run_demo
 
     runs = run_demo(tmp_path, "pendulum-m-l", ["vanilla", "tmcl"], preset="smoke", seed=0)
-    assert set(runs) == {"vanilla", "tmcl", "oracle", "random"}
+    assert set(runs) == {"vanilla", "tmcl", "oracle", "oracle-s1", "oracle-s2", "random"}
     text = (tmp_path / "pendulum-m-l" / "results.md").read_text()
-    assert "| oracle | 1 | – |" in text and "| random | 1 | – |" in text and "| vanilla | 1 | 1 |" in text
+    assert "| oracle ceiling: best of 3 seeds per setting | 3 | – |" in text
+    assert "| random | 1 | – |" in text and "| vanilla | 1 | 1 |" in text
     assert (tmp_path / "pendulum-m-l" / "learning_curves.png").exists()
 
 

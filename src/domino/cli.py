@@ -187,11 +187,13 @@ def demo(
     out_: str = typer.Option("runs/demo", "--out", help="Where the demo's run directories go."),
     env: str = typer.Option("pendulum-m-l", "--env", help="Env of the demo."),
     methods: str = typer.Option("domino,tmcl", "--methods", help="Comma-separated methods, trained side by side."),
-    preset: str = typer.Option("demo", "--preset", help="Preset of the demo runs."),
+    preset: str = typer.Option("demo-learn", "--preset", help="Preset of the demo runs (demo-learn: `learn` at 4 iterations; the old demo: demo)."),
     seed: int = typer.Option(0, "--seed"),
+    oracle_seeds: int = typer.Option(3, "--oracle-seeds", help="Oracle seeds SEED.. of the ceiling (the best of them per setting)."),
 ) -> None:
-    """The README's main job: train DOMINO and a baseline on Pendulum-m-l, run the oracle and random agents at the same
-    planner budget, print the table with normalised scores (also written to OUT/<env>/results.md), write plots."""
+    """The README's main job: train DOMINO and a baseline on Pendulum-m-l, run the oracle (3 seeds: the ceiling is the
+    best per setting) and random agents at the same planner budget, print the headline (test IQM first) and the table
+    with normalised scores (also written to OUT/<env>/results.md), write plots."""
     try:
         from domino.experiments.demo import run_demo
 
@@ -201,7 +203,7 @@ def demo(
         if not names:
             raise C.ConfigError(f"--methods {methods!r} names no method; give e.g. --methods domino,tmcl")
         C.check_seed(seed, "--seed")
-        run_demo(_out_dir(out_), env, names, preset, seed)
+        run_demo(_out_dir(out_), env, names, preset, seed, oracle_seeds)
     except _user_errors() as exc:
         _fail(exc)
 

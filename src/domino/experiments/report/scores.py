@@ -35,7 +35,14 @@ from domino.experiments.report.stats import (
 )
 
 
-def _baseline_entry(runs: list[Run]) -> dict | None:
+CEILINGS = ("mean", "best")  # how the oracle row's seeds make the normaliser's ceiling (``normalised_scores``)
+
+
+def _baseline_entry(runs: list[Run], ceiling: str = "mean") -> dict | None:
+    """A reference row: per test setting (and train setting) the seed mean of the last records; ``ceiling="best"``
+    (the oracle row of ``domino demo``): per setting the best of the seeds instead (``test_by_setting``,
+    ``train_by_setting``, ``train_ceiling``: the best seed's split mean), the seed means kept beside it
+    (``test_by_setting_mean``, ``train_by_setting_mean``) and ``test_ceiling``: the mean of the per-setting bests."""
     if not runs:
         return None
     last = [r.records[-1] for r in runs]
@@ -43,7 +50,7 @@ def _baseline_entry(runs: list[Run]) -> dict | None:
     for rec in last:
         for s, v in rec["test_return_by_setting"].items():
             by_setting[s].append(_num(v))
-    return {
+    entry = {
         "seeds": [r.seed for r in runs],
         "runs": [str(r.path) for r in runs],
         "presets": sorted({r.preset for r in runs}),
@@ -52,7 +59,19 @@ def _baseline_entry(runs: list[Run]) -> dict | None:
         "test_by_setting": {s: float(np.mean(v)) for s, v in sorted(by_setting.items())},
         "test_by_setting_std": {s: float(np.std(v)) for s, v in sorted(by_setting.items())},
         "train_by_setting": _seed_means([rec.get("train_return_by_setting") or {} for rec in last]),
+        "ceiling": ceiling,
     }
+    if ceiling == "best":
+        train = defaultdict(list)
+        for rec in last:
+            for k, v in (rec.get("train_return_by_setting") or {}).items():
+                train[k].append(_num(v))
+        entry["test_by_setting_mean"], entry["train_by_setting_mean"] = entry["test_by_setting"], entry["train_by_setting"]
+        entry["test_by_setting"] = {s: float(np.max(v)) for s, v in sorted(by_setting.items())}
+        entry["train_by_setting"] = {k: float(np.max(v)) for k, v in sorted(train.items())}
+        entry["test_ceiling"] = float(np.mean(list(entry["test_by_setting"].values())))
+        entry["train_ceiling"] = float(np.max([_num(rec.get("train_return")) for rec in last]))
+    return entry
 
 
 def _baseline_command(agent: str, env: str, preset: str, budget: tuple, out_root: Path | None) -> str:
@@ -143,7 +162,7 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
             train_scores.append(float(np.mean([(_num(by[k]) - z_tr[k]) / (o_tr[k] - z_tr[k]) for k in keys])))
             modes.add("by setting")
         else:
-            o_m, z_m = oracle["train_return"][0], random["train_return"][0]
+            o_m, z_m = oracle.get("train_ceiling", oracle["train_return"][0]), random["train_return"][0]
             train_scores.append((_num(rec.get("train_return")) - z_m) / (o_m - z_m) if o_m != z_m else float("nan"))
             modes.add("means")
     if train_scores and np.all(np.isfinite(train_scores)):
@@ -154,7 +173,7 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
 
 
 def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOOTSTRAP_REPS, seed: int = 0,
-                      out_root: Path | str | None | bool = True) -> dict[str, list[dict]]:
+                      out_root: Path | str | None | bool = True, ceiling: str = "mean") -> dict[str, list[dict]]:
     """Every run under ``source`` (a folder, any depth, or a list of run directories), grouped by env and planner
     budget, with oracle/random reference rows and each method's normalised scores.
 
@@ -178,7 +197,15 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
     ``out_root``: where the suggested ``domino baseline ... --out`` commands put missing rows (default: the
     ``source`` folder, so that the next report finds them; ``None``/``False``: no ``--out``). ``reps`` bootstrap
     resamples from a ``numpy`` generator seeded with ``seed``: the same runs give the same report.
+
+    ``ceiling``: ``"mean"`` (default, every report): R_oracle,s is the mean of the oracle's seeds; ``"best"``
+    (``domino demo``): the best of the oracle's seeds per setting (and per train setting), so that one seed's
+    failed setting does not lower the ceiling below the learned agents (the oracle entry then has ``ceiling``
+    "best", ``test_ceiling`` and the seed means beside the bests; see ``_baseline_entry``). The random floor
+    is the seed mean either way.
     """
+    if ceiling not in CEILINGS:
+        raise ValueError(f"ceiling must be one of {', '.join(CEILINGS)}, got {ceiling!r}")
     if out_root is True:
         out_root = Path(source) if isinstance(source, (str, Path)) else None
     runs = load_runs(source)
@@ -187,7 +214,7 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
     groups, ppo_runs, normalising = _partition(runs)
     out: dict[str, list[dict]] = defaultdict(list)
     for (env, budget), members in sorted(groups.items(), key=lambda kv: (kv[0][0], budget_text(kv[0][1]))):
-        out[env].append(_group(env, budget, members, runs, ppo_runs, normalising, reps, seed, out_root))
+        out[env].append(_group(env, budget, members, runs, ppo_runs, normalising, reps, seed, out_root, ceiling))
     return dict(out)
 
 
@@ -214,7 +241,8 @@ def _partition(runs: list[Run]) -> tuple[dict, dict, dict]:
 
 
 def _group(env: str, budget: tuple, members: list[Run], runs: list[Run], ppo_runs: Mapping[tuple, list[Run]],
-           normalising: Mapping[tuple, int], reps: int, seed: int, out_root: Path | str | None | bool) -> dict:
+           normalising: Mapping[tuple, int], reps: int, seed: int, out_root: Path | str | None | bool,
+           ceiling: str = "mean") -> dict:
     """One (env, budget) group of ``normalised_scores``: its reference rows, method entries and notes."""
     try:
         alias = env_info(env).alias
@@ -223,7 +251,7 @@ def _group(env: str, budget: tuple, members: list[Run], runs: list[Run], ppo_run
     by_method: dict[str, list[Run]] = defaultdict(list)
     for r in members:
         by_method[r.method].append(r)
-    oracle = _baseline_entry(by_method.get("oracle", []))
+    oracle = _baseline_entry(by_method.get("oracle", []), ceiling)
     random = _baseline_entry(by_method.get("random", []))
     learned = {m: rs for m, rs in sorted(by_method.items(), key=lambda kv: (kv[0] in PRIVILEGED_METHODS, kv[0]))
                if m not in BASELINE_METHODS}

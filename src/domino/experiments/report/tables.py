@@ -26,23 +26,37 @@ def _ci(est: tuple[float, float, float] | None, runs: int = 2) -> str:
     return f"{est[0]:.2f} (1 seed)" if runs < 2 else f"{est[0]:.2f} [{est[1]:.2f}, {est[2]:.2f}]"
 
 
-def scores_markdown(group: Mapping[str, Any]) -> str:
-    """The summary table (oracle and random on top) and the per-setting table of one (env, budget) group."""
+def _best_ceiling(b: Mapping[str, Any] | None) -> bool:
+    """True for an oracle row whose ceiling is the best seed per setting (``normalised_scores(ceiling="best")``)."""
+    return b is not None and b.get("ceiling") == "best"
+
+
+def scores_markdown(group: Mapping[str, Any], iqm_first: bool = False) -> str:
+    """The summary table (oracle and random on top) and the per-setting table of one (env, budget) group.
+    ``iqm_first``: the test IQM column before the test normalised mean (the demo leads with the robust statistic).
+    An oracle row with the best-of-seeds ceiling is labelled so, with its seed mean beside the ceiling."""
     base, methods = group["baselines"], group["methods"]
+    stats = ["test normalised mean [95% CI]", "test IQM [95% CI]"]
+    order = (lambda a, b: (b, a)) if iqm_first else (lambda a, b: (a, b))  # noqa: E731
     lines = [f"Planner budget: {group['budget_text']}.\n",
-             "| method | seeds | iteration | test return | test normalised mean [95% CI] | test IQM [95% CI] "
+             "| method | seeds | iteration | test return | " + " | ".join(order(*stats)) + " "
              "| train return | train normalised mean [95% CI] |",
              "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for agent, value in (("oracle", "1 (def.)"), ("random", "0 (def.)")):
         b = base[agent]
-        if b is not None:
+        if b is not None and _best_ceiling(b):
+            n_o = len(b["seeds"])
+            lines.append(f"| oracle ceiling: best of {n_o} seed{'s' if n_o > 1 else ''} per setting | {n_o} | – "
+                         f"| {b['test_ceiling']:.1f} (seed mean {_pm(b['test_return'])}) | {value} | {value} "
+                         f"| {_pm(b['train_return'])} | {value} |")
+        elif b is not None:
             lines.append(f"| {agent} | {len(b['seeds'])} | – | {_pm(b['test_return'])} | {value} | {value} "
                          f"| {_pm(b['train_return'])} | {value} |")
     for e in methods.values():
         n = len(e["seeds"])
         lines.append(f"| {e['label']} | {n} | {e['iteration']} | {_pm(e['test_return'])} "
-                     f"| {_ci(e['test_norm_mean'], n)} | {_ci(e['test_iqm'], n)} | {_pm(e['train_return'])} "
-                     f"| {_ci(e['train_norm_mean'], n)} |")
+                     f"| " + " | ".join(order(_ci(e['test_norm_mean'], n), _ci(e['test_iqm'], n)))
+                     + f" | {_pm(e['train_return'])} | {_ci(e['train_norm_mean'], n)} |")
     lines.append("")
     if group["normalised"] and methods:
         n_by = sum(e["train_mode"] == "by setting" for e in methods.values())
@@ -50,8 +64,10 @@ def scores_markdown(group: Mapping[str, Any]) -> str:
         train_how = ("per train setting (`train_return_by_setting`) where the oracle and random rows have every "
                      "setting of the run, else with the split means" if n_by or n_mixed else
                      "with the oracle/random split means (train settings are random draws)")
+        ref = ("with the best oracle seed per setting (the ceiling) and the random seed mean at this budget"
+               if _best_ceiling(base["oracle"]) else "with the oracle/random seed means at this budget")
         lines.append("Returns: mean ± std over seeds. Normalised score per test setting s: (R_s − R_random,s) / "
-                     "(R_oracle,s − R_random,s) with the oracle/random seed means at this budget; per run the mean over "
+                     f"(R_oracle,s − R_random,s) {ref}; per run the mean over "
                      "settings. IQM: 25 % trimmed mean over all (run, setting) scores. [95% CI]: stratified bootstrap "
                      f"(seeds resampled within each setting, {BOOTSTRAP_REPS} resamples, percentile; Agarwal et al. 2021, "
                      f"rliable); with one seed there is nothing to resample and no interval is given. Train: the train-split return normalised {train_how}.\n")
@@ -62,18 +78,22 @@ def scores_markdown(group: Mapping[str, Any]) -> str:
     cols = [a for a in BASELINE_METHODS if base[a] is not None]
     if settings and (cols or methods):
         lines.append("Test return per setting (mean ± std over seeds" + ("; normalised score in brackets" if group["normalised"] else "") + "):\n")
-        lines.append("| setting | " + " | ".join(cols + [e["label"] for e in methods.values()]) + " |")
+        heads = [f"oracle best of {len(base[a]['seeds'])} (seed mean ± std)" if _best_ceiling(base[a]) else a for a in cols]
+        lines.append("| setting | " + " | ".join(heads + [e["label"] for e in methods.values()]) + " |")
         lines.append("|---|" + "---:|" * (len(cols) + len(methods)))
         for s in settings:
-            cells = [f"{base[a]['test_by_setting'][s]:.1f} ± {base[a]['test_by_setting_std'][s]:.1f}"
-                     if s in base[a]["test_by_setting"] else "–" for a in cols]
+            cells = [("–" if s not in base[a]["test_by_setting"] else
+                      f"{base[a]['test_by_setting'][s]:.1f} ({base[a]['test_by_setting_mean'][s]:.1f} ± "
+                      f"{base[a]['test_by_setting_std'][s]:.1f})" if _best_ceiling(base[a]) else
+                      f"{base[a]['test_by_setting'][s]:.1f} ± {base[a]['test_by_setting_std'][s]:.1f}") for a in cols]
             for e in methods.values():
                 cell = _pm(e["test_by_setting"].get(s))
                 if s in e["test_score_by_setting"]:
                     cell += f" ({e['test_score_by_setting'][s][0]:.2f})"
                 cells.append(cell)
             lines.append(f"| {s} | " + " | ".join(cells) + " |")
-        mean_cells = [_pm(base[a]["test_return"]) for a in cols]
+        mean_cells = [f"{base[a]['test_ceiling']:.1f} ({_pm(base[a]['test_return'])})" if _best_ceiling(base[a])
+                      else _pm(base[a]["test_return"]) for a in cols]
         mean_cells += [_pm(e["test_return"]) + (f" ({e['test_norm_mean'][0]:.2f})" if e["test_norm_mean"] else "")
                        for e in methods.values()]
         lines.append("| **mean** | " + " | ".join(mean_cells) + " |")
