@@ -52,6 +52,46 @@ class LossTerms:
     log: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # detached, the metrics keys
 
 
+@dataclasses.dataclass
+class _EpochSetup:
+    """What the epochs of one ``Trainer.train`` call share."""
+
+    sampler: WindowSampler
+    contrastive: ContrastiveSampler | None
+    boot: torch.Tensor  # [E, W] bootstrap counts
+    lengths: np.ndarray  # [n_ep]
+    lengths_t: torch.Tensor
+    offsets_t: torch.Tensor
+    warmup: bool  # the first call: every head trained on every window
+    per_member: bool  # head_assignment batch_per_member (after the warm-up)
+
+
+class _EarlyStopping:
+    """mbrl-lib's rule on held-out episodes: the score before training is the first best; stop after ``patience``
+    epochs without a relative improvement > ``improvement_threshold``; the best weights are restored."""
+
+    def __init__(self, trainer: "Trainer", holdout: TrajectoryStore, warmup: bool) -> None:
+        self.trainer, self.holdout, self.warmup = trainer, holdout, warmup
+        self.best_nll, self.best_state = trainer.heldout_nll(holdout, warmup), trainer._weights()
+        self.best_epoch, self.since_best = 0, 0
+
+    def after_epoch(self, means: dict[str, float], epoch: int) -> bool:
+        """Score the epoch (``means["holdout_nll"]``); whether to stop."""
+        cfg = self.trainer.config
+        nll = self.trainer.heldout_nll(self.holdout, self.warmup)
+        means["holdout_nll"] = nll
+        if _improved(self.best_nll, nll, cfg.improvement_threshold):
+            self.best_nll, self.best_state, self.best_epoch, self.since_best = nll, self.trainer._weights(), epoch, 0
+        else:
+            self.since_best += 1
+        return self.since_best >= cfg.patience
+
+    def finish(self, history: list[dict[str, float]]) -> None:
+        self.trainer.world_model.load_state_dict(self.best_state)
+        for h in history:
+            h.update(epochs_run=len(history), best_epoch=self.best_epoch, holdout_nll_best=self.best_nll)
+
+
 class Trainer:
     """Owns a WorldModel, its Adam optimiser and its sampling RNG; ``train`` runs one iteration's epochs."""
 
@@ -198,72 +238,75 @@ class Trainer:
         if cfg.holdout_fraction > 0:
             store, holdout = self._holdout_split(store)
         self._fit_normalizers(store)
+        run = self._epoch_setup(store)
+        history: list[dict[str, float]] = []
+        stopping = None if holdout is None else _EarlyStopping(self, holdout, run.warmup)
+        wm.train()
+        for _ in range(epochs):
+            means = self._epoch(store, run, len(history) + 1)
+            stop = stopping is not None and stopping.after_epoch(means, len(history) + 1)
+            history.append(means)
+            if progress is not None:
+                progress(len(history) - 1, means)
+            if stop:
+                break
+        if stopping is not None:
+            stopping.finish(history)
+        self.train_calls += 1
+        wm.eval()
+        return history
+
+    def _epoch_setup(self, store: TrajectoryStore) -> _EpochSetup:
+        """What every epoch of one ``train`` call shares: samplers, bootstrap counts, window offsets, head mode."""
+        cfg = self.config
         lengths, offsets = self.window_offsets(store)
         sampler = WindowSampler(store, cfg.history, cfg.future, self.rng, self.device)
         contrastive = None
         if cfg.nce != "none" and len(store.env_keys()) >= 2:
             contrastive = ContrastiveSampler(store, cfg.history, cfg.num_negatives, self.rng, self.device,
                                              positive=cfg.positive)
-        boot = self._bootstrap(int(offsets[-1]))  # [E, W]
-        offsets_t = torch.from_numpy(offsets).to(self.device)
-        lengths_t = torch.from_numpy(lengths).to(self.device)
         warmup = self.train_calls == 0
-        per_member = cfg.head_assignment == "batch_per_member" and cfg.num_heads > 1 and not warmup
-        history: list[dict[str, float]] = []
-        if holdout is not None:  # mbrl-lib: the score before training is the first "best"
-            best_nll, best_state, best_epoch, since_best = self.heldout_nll(holdout, warmup), self._weights(), 0, 0
-        wm.train()
-        for _ in range(epochs):
-            head_of_window = None
-            if cfg.num_heads > 1 and not warmup and not per_member:
-                head_of_window = self.head_of_window(store)  # [W]
-            stats_before = dict(contrastive.stats) if contrastive is not None else {}
-            sums: dict[str, torch.Tensor] = {}
-            n_batches = 0
-            for batch in sampler.epoch(cfg.batch_size):
-                if cfg.max_batches_per_epoch and n_batches >= cfg.max_batches_per_epoch:
-                    break
-                step_index, window_index = self.window_index(batch, lengths_t, offsets_t)
-                heads = None if head_of_window is None else head_of_window[step_index]
-                pairs = self.pair_batch(sampler, lengths, batch) if cfg.uses_relation else None
-                terms = self._step(batch, boot[:, window_index], heads, contrastive, batch_heads=per_member, pairs=pairs)
-                for k, v in terms.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                n_batches += 1
-            self.epochs_done += 1
-            means = {k: float(v) / max(n_batches, 1) for k, v in sums.items()}
-            for k, v in means.items():
-                if not math.isfinite(v):
-                    raise FloatingPointError(
-                        f"{k} is {v} at epoch {len(history) + 1} of training call {self.train_calls + 1} "
-                        f"(method {cfg.method}, lr {cfg.lr}); lower model.lr or check the data for inf/nan"
-                    )
-            if contrastive is not None and cfg.positive != "any":
-                st = contrastive.stats
-                n = max(st["positives"] - stats_before["positives"], 1)
-                means["positive_same_episode"] = (st["same_episode"] - stats_before["same_episode"]) / n
-                means["positive_fallback"] = (st["fallback"] - stats_before["fallback"]) / n
-            stop = False
-            if holdout is not None:
-                nll = self.heldout_nll(holdout, warmup)
-                means["holdout_nll"] = nll
-                if _improved(best_nll, nll, cfg.improvement_threshold):
-                    best_nll, best_state, best_epoch, since_best = nll, self._weights(), len(history) + 1, 0
-                else:
-                    since_best += 1
-                stop = since_best >= cfg.patience
-            history.append(means)
-            if progress is not None:
-                progress(len(history) - 1, means)
-            if stop:
+        return _EpochSetup(
+            sampler=sampler, contrastive=contrastive, boot=self._bootstrap(int(offsets[-1])),  # [E, W]
+            lengths=lengths, lengths_t=torch.from_numpy(lengths).to(self.device),
+            offsets_t=torch.from_numpy(offsets).to(self.device), warmup=warmup,
+            per_member=cfg.head_assignment == "batch_per_member" and cfg.num_heads > 1 and not warmup)
+
+    def _epoch(self, store: TrajectoryStore, run: _EpochSetup, epoch: int) -> dict[str, float]:
+        """One pass (at most ``max_batches_per_epoch`` batches) over the store's windows; the mean of every term."""
+        cfg = self.config
+        head_of_window = None
+        if cfg.num_heads > 1 and not run.warmup and not run.per_member:
+            head_of_window = self.head_of_window(store)  # [W]
+        contrastive = run.contrastive
+        stats_before = dict(contrastive.stats) if contrastive is not None else {}
+        sums: dict[str, torch.Tensor] = {}
+        n_batches = 0
+        for batch in run.sampler.epoch(cfg.batch_size):
+            if cfg.max_batches_per_epoch and n_batches >= cfg.max_batches_per_epoch:
                 break
-        if holdout is not None:
-            wm.load_state_dict(best_state)
-            for h in history:
-                h.update(epochs_run=len(history), best_epoch=best_epoch, holdout_nll_best=best_nll)
-        self.train_calls += 1
-        wm.eval()
-        return history
+            step_index, window_index = self.window_index(batch, run.lengths_t, run.offsets_t)
+            heads = None if head_of_window is None else head_of_window[step_index]
+            pairs = self.pair_batch(run.sampler, run.lengths, batch) if cfg.uses_relation else None
+            terms = self._step(batch, run.boot[:, window_index], heads, contrastive, batch_heads=run.per_member,
+                               pairs=pairs)
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n_batches += 1
+        self.epochs_done += 1
+        means = {k: float(v) / max(n_batches, 1) for k, v in sums.items()}
+        for k, v in means.items():
+            if not math.isfinite(v):
+                raise FloatingPointError(
+                    f"{k} is {v} at epoch {epoch} of training call {self.train_calls + 1} "
+                    f"(method {cfg.method}, lr {cfg.lr}); lower model.lr or check the data for inf/nan"
+                )
+        if contrastive is not None and cfg.positive != "any":
+            st = contrastive.stats
+            n = max(st["positives"] - stats_before["positives"], 1)
+            means["positive_same_episode"] = (st["same_episode"] - stats_before["same_episode"]) / n
+            means["positive_fallback"] = (st["fallback"] - stats_before["fallback"]) / n
+        return means
 
     # ---- early stopping ---------------------------------------------------------------------------
     def _holdout_split(self, store: TrajectoryStore) -> tuple[TrajectoryStore, TrajectoryStore]:
