@@ -14,7 +14,8 @@ from typer.testing import CliRunner
 
 from domino.cli import app
 from domino.experiments import theory as th
-from domino.objectives import decomposed_nce_loss, info_nce, info_nce_bound
+from domino.objectives import info_nce, info_nce_bound
+from nce_reference import decomposed_nce_loss
 
 runner = CliRunner()
 
