@@ -221,54 +221,102 @@ def run_visualize(run_dir: str | os.PathLike, out: str | os.PathLike | None = No
                   log: Callable[[str], None] = lambda m: None) -> dict[str, Any]:
     """Collect, encode, embed, probe; write the figures, visualize.json and visualize.md; return the JSON."""
     from domino.data import TrajectoryStore
-    from domino.experiments.modelbench import centroid_accuracy, context_groups, probe_data, r2_matrix
+    from domino.experiments.modelbench import context_groups, probe_data, r2_matrix
 
     t_start = time.perf_counter()
-    if policy not in POLICIES:
-        raise ValueError(f"unknown policy {policy!r}; valid: {', '.join(POLICIES)}")
-    for name, v, lo in (("episode_length", episode_length, 1), ("episodes", episodes, 2),
-                        ("sweep_episodes", sweep_episodes, 2), ("max_values", max_values, 2),
-                        ("points_per_setting", points_per_setting, 5)):
-        if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-            raise ValueError(f"{name.replace('_', '-')} must be an integer >= {lo}, got {v!r}")
+    _check_args(policy, episode_length=episode_length, episodes=episodes, sweep_episodes=sweep_episodes,
+                max_values=max_values, points_per_setting=points_per_setting)
     cfg, trainer, iteration = load_run(run_dir)
     history = int(trainer.config.history)
     if episode_length <= history:
         raise ValueError(f"episode-length must exceed the context's history ({history} steps), got {episode_length}")
     out = Path(out) if out is not None else Path(run_dir) / "visualize"
-    f2 = f2_settings(cfg.env)
-    f1 = f1_sweeps(cfg.env, max_values)
-    # every episode to collect: (purpose, index) -> pinned setting
+    f2, f1 = f2_settings(cfg.env), f1_sweeps(cfg.env, max_values)
+    plan = _episode_plan(f2, f1, episodes, sweep_episodes)
+    log(f"visualize: {cfg.method} on {cfg.env} (iteration {iteration}); {len(plan)} episodes: "
+        f"{len(f2)} settings x {episodes} + sweeps of "
+        + ", ".join(f"{n} ({len(s['values'])} values)" for n, s in f1.items()) + f" "
+        f"x {sweep_episodes}")
+    eps = collect(cfg, trainer, [p[2] for p in plan], episode_length, policy, seed, log=log)
+    d = probe_data(trainer, [TrajectoryStore(eps)])  # windows with t >= history: context, episode, env, ...
+    x, y, ep_of = d["context"], d["confounders"], d["episode"]
+    names = [str(n) for n in d["names"]]
+    groups = context_groups(trainer) + [("whole", slice(0, x.shape[1]))]
+    gnames = [g for g, _ in groups]
+    # -- probe + scores
+    r2 = r2_matrix(x, y, [sl for _, sl in groups], d["fit"], ep_of)
+    ctx_r2 = r2[:-1] if len(groups) > 1 else r2  # the contexts c_i (the whole context when there is only one)
+    f2_view = _f2_view(x, ep_of, plan, len(f2), groups, points_per_setting, tsne, seed)
+    eta, pc1 = _f1_view(x, y, ep_of, plan, groups, names)
+    payload: dict[str, Any] = {
+        "run_dir": str(run_dir), "env": cfg.env, "method": cfg.method, "iteration": iteration,
+        "policy": policy, "episode_length": episode_length, "episodes_per_setting": episodes,
+        "sweep_episodes": sweep_episodes, "seed": seed, "windows": int(len(x)), "history": history,
+        "contexts": gnames, "confounders": names,
+        "f2_settings": f2, "f1_sweeps": {n: {**s, "train_range": list(s["train_range"])} for n, s in f1.items()},
+        "probe": {"rows": gnames, "confounders": names, "r2": r2.tolist(),
+                  "definition": "modelbench.r2_matrix: ridge of each confounder's raw value on each context, fit on "
+                                "half the episodes of every setting, R² on the other half"},
+        "score": _dci_payload(r2, ctx_r2, gnames, len(groups)),
+        "eta_squared": {"rows": gnames, "confounders": names, "values": eta.tolist()},
+        "centroid_accuracy": {"per_context": f2_view["centroid"], "chance": 1.0 / len(f2)},
+        "pca_explained_variance": f2_view["explained"],
+        "pc1_vs_value": pc1,
+    }
+    payload["figures"] = write_outputs(payload, f2_view["embeddings"], [plan[e][1] for e in ep_of[f2_view["sel"]]],
+                                       out)
+    payload["wall_s"] = time.perf_counter() - t_start
+    _write_text(payload, out)
+    payload["out"] = str(out)
+    return payload
+
+
+def _check_args(policy: str, **counts: int) -> None:
+    """ValueError naming the flag for an unknown policy or a count below its minimum."""
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; valid: {', '.join(POLICIES)}")
+    lows = {"episode_length": 1, "episodes": 2, "sweep_episodes": 2, "max_values": 2, "points_per_setting": 5}
+    for name, v in counts.items():
+        if not isinstance(v, int) or isinstance(v, bool) or v < lows[name]:
+            raise ValueError(f"{name.replace('_', '-')} must be an integer >= {lows[name]}, got {v!r}")
+
+
+def _episode_plan(f2: list[dict], f1: dict[str, dict], episodes: int, sweep_episodes: int
+                  ) -> list[tuple[str, Any, dict[str, float]]]:
+    """Every episode to collect: (purpose "f2" | "f1", setting index | (confounder, value), pinned setting)."""
     plan: list[tuple[str, Any, dict[str, float]]] = []
     for s_i, s in enumerate(f2):
         plan += [("f2", s_i, dict(s["values"]))] * episodes
     for name, sw in f1.items():
         for v in sw["values"]:
             plan += [("f1", (name, v), {**sw["fixed"], name: v})] * sweep_episodes
-    log(f"visualize: {cfg.method} on {cfg.env} (iteration {iteration}); {len(plan)} episodes: "
-        f"{len(f2)} settings x {episodes} + sweeps of "
-        + ", ".join(f"{n} ({len(s['values'])} values)" for n, s in f1.items()) + f" "
-        f"x {sweep_episodes}")
-    eps = collect(cfg, trainer, [p[2] for p in plan], episode_length, policy, seed, log=log)
-    store = TrajectoryStore(eps)
-    d = probe_data(trainer, [store])  # windows with t >= history: context, episode, env, confounders, fit, names
-    x, y, ep_of = d["context"], d["confounders"], d["episode"]
-    names = [str(n) for n in d["names"]]
-    groups = context_groups(trainer) + [("whole", slice(0, x.shape[1]))]
-    gnames = [g for g, _ in groups]
+    return plan
 
-    # -- probe + scores
-    r2 = r2_matrix(x, y, [sl for _, sl in groups], d["fit"], ep_of)
-    ctx_r2 = r2[:-1] if len(groups) > 1 else r2  # the contexts c_i (the whole context when there is only one)
+
+def _dci_payload(r2: np.ndarray, ctx_r2: np.ndarray, gnames: list[str], num_groups: int) -> dict[str, Any]:
+    """The DCI disentanglement score of the contexts' probe R² (and the whole context's informativeness)."""
     dci = dci_scores(ctx_r2)
-    informativeness = float(np.nanmean(r2[-1]))
+    return {"name": "DCI disentanglement", "disentanglement": dci["disentanglement"],
+            "completeness": dci["completeness"], "informativeness": float(np.nanmean(r2[-1])),
+            "per_context": dci["per_context"], "context_weight": dci["context_weight"],
+            "per_confounder_completeness": dci["per_confounder"], "r2_gap": r2_gap(ctx_r2),
+            "contexts_scored": gnames[:-1] if num_groups > 1 else gnames,
+            "definition": "importance R_ij = max(R²_ij, 0) (c_i -> confounder j); D = sum_i rho_i (1 - H_k(P_i)), "
+                          "P_ij = R_ij / sum_j R_ij, rho_i = sum_j R_ij / sum R, H_k entropy in base k = number "
+                          "of confounders (Eastwood & Williams 2018)"}
 
-    # -- F.2: windows of the 5 settings
+
+def _f2_view(x: np.ndarray, ep_of: np.ndarray, plan: list, num_settings: int, groups: list[tuple[str, slice]],
+             points_per_setting: int, tsne: bool, seed: int) -> dict[str, Any]:
+    """Appendix F.2: up to ``points_per_setting`` windows of each setting (``sel``), each group's PCA (and t-SNE)
+    embedding, explained variance and nearest-centroid accuracy."""
+    from domino.experiments.modelbench import centroid_accuracy
+
     purpose = np.array([plan[e][0] for e in ep_of])
     f2_idx = np.array([plan[e][1] if plan[e][0] == "f2" else -1 for e in ep_of])
     rng = np.random.default_rng(seed)
     keep = []
-    for s_i in range(len(f2)):
+    for s_i in range(num_settings):
         idx = np.flatnonzero(f2_idx == s_i)
         keep.append(np.sort(rng.choice(idx, min(points_per_setting, len(idx)), replace=False)))
     sel = np.concatenate(keep)
@@ -277,15 +325,20 @@ def run_visualize(run_dir: str | os.PathLike, out: str | os.PathLike | None = No
     for g, sl in groups:
         acc, chance = centroid_accuracy(x[f2_rows][:, sl], f2_idx[f2_rows])
         centroid[g] = acc
-    embeddings = {"pca": {}, "tsne": {}}
+    embeddings: dict[str, dict] = {"pca": {}, "tsne": {}}
     explained = {}
     for g, sl in groups:
         z = x[sel][:, sl]
         embeddings["pca"][g], explained[g] = _pca(z, 2)
         if tsne:
             embeddings["tsne"][g] = _tsne(z, seed)
+    return {"sel": sel, "centroid": centroid, "embeddings": embeddings, "explained": explained}
 
-    # -- F.1: per varied confounder, PC1 of each group and η²
+
+def _f1_view(x: np.ndarray, y: np.ndarray, ep_of: np.ndarray, plan: list, groups: list[tuple[str, slice]],
+             names: list[str]) -> tuple[np.ndarray, dict[str, dict[str, Any]]]:
+    """Appendix F.1: per varied confounder, η² of each group and its PC1 (mean, std) per value."""
+    purpose = np.array([plan[e][0] for e in ep_of])
     f1_rows = np.flatnonzero(purpose == "f1")
     varied = np.array([plan[e][1][0] if plan[e][0] == "f1" else "" for e in ep_of])
     eta = np.full((len(groups), len(names)), np.nan)
@@ -305,34 +358,7 @@ def run_visualize(run_dir: str | os.PathLike, out: str | os.PathLike | None = No
                 r = pc[rows][val == v]
                 stats.append((float(v), float(r.mean()), float(r.std())))
             pc1.setdefault(n, {})[g] = stats
-
-    payload: dict[str, Any] = {
-        "run_dir": str(run_dir), "env": cfg.env, "method": cfg.method, "iteration": iteration,
-        "policy": policy, "episode_length": episode_length, "episodes_per_setting": episodes,
-        "sweep_episodes": sweep_episodes, "seed": seed, "windows": int(len(x)), "history": history,
-        "contexts": gnames, "confounders": names,
-        "f2_settings": f2, "f1_sweeps": {n: {**s, "train_range": list(s["train_range"])} for n, s in f1.items()},
-        "probe": {"rows": gnames, "confounders": names, "r2": r2.tolist(),
-                  "definition": "modelbench.r2_matrix: ridge of each confounder's raw value on each context, fit on "
-                                "half the episodes of every setting, R² on the other half"},
-        "score": {"name": "DCI disentanglement", "disentanglement": dci["disentanglement"],
-                  "completeness": dci["completeness"], "informativeness": informativeness,
-                  "per_context": dci["per_context"], "context_weight": dci["context_weight"],
-                  "per_confounder_completeness": dci["per_confounder"], "r2_gap": r2_gap(ctx_r2),
-                  "contexts_scored": gnames[:-1] if len(groups) > 1 else gnames,
-                  "definition": "importance R_ij = max(R²_ij, 0) (c_i -> confounder j); D = sum_i rho_i (1 - H_k(P_i)), "
-                                "P_ij = R_ij / sum_j R_ij, rho_i = sum_j R_ij / sum R, H_k entropy in base k = number "
-                                "of confounders (Eastwood & Williams 2018)"},
-        "eta_squared": {"rows": gnames, "confounders": names, "values": eta.tolist()},
-        "centroid_accuracy": {"per_context": centroid, "chance": 1.0 / len(f2)},
-        "pca_explained_variance": explained,
-        "pc1_vs_value": pc1,
-    }
-    payload["figures"] = write_outputs(payload, embeddings, [plan[e][1] for e in ep_of[sel]], out)
-    payload["wall_s"] = time.perf_counter() - t_start
-    _write_text(payload, out)
-    payload["out"] = str(out)
-    return payload
+    return eta, pc1
 
 
 def _pca(z: np.ndarray, k: int) -> tuple[np.ndarray, list[float]]:
