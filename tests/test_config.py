@@ -183,3 +183,16 @@ def test_presets_compose_by_extends(tmp_path):
     (tmp_path / "b.yaml").write_text("extends: nope\n")
     with pytest.raises(C.ConfigError, match="unknown preset 'nope'"):
         C.load_preset("a", tmp_path)
+
+
+def test_preset_names_are_case_insensitive_with_a_did_you_mean():
+    from domino.training.ppo import build_ppo_config
+
+    assert C.build_config("pendulum-m-l", "domino", "SMOKE", 0).preset == "smoke"  # stored as the file's name
+    assert C.to_dict(C.build_config("pendulum-m-l", "domino", "Paper-Model", 0)) == C.to_dict(
+        C.build_config("pendulum-m-l", "domino", "paper-model", 0))
+    with pytest.raises(C.ConfigError, match="did you mean 'paper-model'"):
+        C.build_config("pendulum-m-l", "domino", "paper-modle", 0)
+    assert build_ppo_config("pendulum-m-l", "SMOKE", 0).preset == "smoke"
+    with pytest.raises(C.ConfigError, match="unknown PPO preset 'nope'"):
+        build_ppo_config("pendulum-m-l", "nope", 0)

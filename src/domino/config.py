@@ -169,9 +169,8 @@ def load_preset(name: str, directory: Path = PRESET_DIR, what: str = "preset",
     """A preset's dotted overrides (e.g. ``{"planner.horizon": 30}``) from ``directory/<name>.yaml``. A preset may
     compose: ``extends: <preset>`` takes that preset's values first, its own over them (``paper-model`` is
     ``learn`` with the paper's world model)."""
+    name = canonical_preset(name, directory, what)  # case-insensitive, "did you mean" for a near miss
     path = Path(directory) / f"{name}.yaml"
-    if not path.exists():
-        raise ConfigError(f"unknown {what} {name!r}; valid {what}s: {', '.join(list_presets(directory))}")
     if name in _chain:
         raise ConfigError(f"{what} {name!r} extends itself: {' -> '.join((*_chain, name))}")
     data = yaml.safe_load(path.read_text()) or {}
@@ -179,6 +178,11 @@ def load_preset(name: str, directory: Path = PRESET_DIR, what: str = "preset",
     values = {} if base is None else load_preset(str(base), directory, what, (*_chain, name))
     values.update(flatten({k: v for k, v in data.items() if k not in ("description", "extends")}))
     return values
+
+
+def canonical_preset(name: str, directory: Path = PRESET_DIR, what: str = "preset") -> str:
+    """The preset file's own name for ``name`` (``MUJOCO`` -> ``mujoco``); ConfigError with the valid names."""
+    return closest(name, list_presets(directory), what)
 
 
 def preset_description(name: str) -> str:
@@ -293,6 +297,7 @@ def build_config(
     check_seed(seed)
     info = env_info(env)
     method = canonical_method(method)
+    preset = canonical_preset(preset)
     values = {**load_preset(preset), **(overrides or {})}
     if is_baseline(method):
         values = {k: v for k, v in values.items() if not (k.startswith("model.") or k == "iterations")}
