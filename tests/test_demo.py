@@ -64,9 +64,9 @@ def test_a_mean_above_one_is_explained(tmp_path: Path) -> None:
     (group,) = normalised_scores(tmp_path, ceiling="best")[ENV]
     assert group["methods"]["domino"]["test_norm_mean"][0] == pytest.approx(1.06)
     head = demo_headline(group)
-    assert ("Note: domino's test normalised mean 1.06 is above 1 because it beat the best of the oracle's 3 seeds there "
-            f"on: {S1} 1.01 (return -90.0 vs -100.0, +10.0); {S2} 1.11 (return -290.0 vs -400.0, +110.0).") in head
-    assert (f"Note: tmcl scores above 1 where it beat the best of the oracle's 3 seeds there: {S1} 1.02 "
+    assert ("Note: domino's test normalised mean 1.060 is above 1 because it beat the best of the oracle's 3 seeds there "
+            f"on: {S1} 1.010 (return -90.0 vs -100.0, +10.0); {S2} 1.110 (return -290.0 vs -400.0, +110.0).") in head
+    assert (f"Note: tmcl scores above 1 where it beat the best of the oracle's 3 seeds there: {S1} 1.020 "
             "(return -80.0 vs -100.0, +20.0).") in head
     # no score above 1: no note
     (plain,) = normalised_scores([p for p in (tmp_path / "pendulum-m-l").iterdir() if "domino" not in p.name

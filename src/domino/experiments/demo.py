@@ -39,7 +39,8 @@ def _run_one(args: tuple[dict, str]) -> str:
 
 def _above_one_notes(group: Mapping[str, Any]) -> list[str]:
     """Why a score is above 1: every (method, test setting) whose normalised score exceeds 1, with the return
-    against the oracle ceiling; a normalised mean above 1 is named with the settings that carry it."""
+    against the oracle ceiling; a normalised mean above 1 is named with the settings that carry it. Three decimals:
+    a score of 1.004 is above 1 although the table prints 1.00."""
     oracle = group["baselines"]["oracle"]
     notes = []
     if oracle is None:
@@ -49,17 +50,17 @@ def _above_one_notes(group: Mapping[str, Any]) -> list[str]:
                else "the oracle's seed mean there")
     for e in group["methods"].values():
         over = [(s, sc[0]) for s, sc in e["test_score_by_setting"].items() if sc[0] > 1]
-        parts = [f"{s} {sc:.2f} (return {e['test_by_setting'][s][0]:.1f} vs {oracle['test_by_setting'][s]:.1f}, "
+        parts = [f"{s} {sc:.3f} (return {e['test_by_setting'][s][0]:.1f} vs {oracle['test_by_setting'][s]:.1f}, "
                  f"{e['test_by_setting'][s][0] - oracle['test_by_setting'][s]:+.1f})" for s, sc in over]
         mean = e["test_norm_mean"]
         if mean is not None and mean[0] > 1:
-            notes.append(f"{e['label']}'s test normalised mean {mean[0]:.2f} is above 1 because it beat {ceiling} on: "
+            notes.append(f"{e['label']}'s test normalised mean {mean[0]:.3f} is above 1 because it beat {ceiling} on: "
                          + "; ".join(parts) + ".")
         elif parts:
             notes.append(f"{e['label']} scores above 1 where it beat {ceiling}: " + "; ".join(parts) + ".")
         train = e["train_norm_mean"]
         if train is not None and train[0] > 1:
-            notes.append(f"{e['label']}'s train-split normalised mean {train[0]:.2f} is above 1: it beat the oracle on "
+            notes.append(f"{e['label']}'s train-split normalised mean {train[0]:.3f} is above 1: it beat the oracle on "
                          f"the run's train settings (drawn per seed, so only the oracle seed {e['seeds'][0]} has them).")
     return notes
 
