@@ -45,7 +45,7 @@ from domino.planning.agent import PlannerConfig
 from domino.planning.cem import CEMConfig
 from domino.planning.search import evaluations_per_step
 from domino.runs import RunDirError, load_checkpoint, load_run_config
-from domino.training.loop import make_agent, make_trainer
+from domino.training.build import make_agent, make_trainer
 from domino.training.rollout import RolloutStats, evaluation_settings, rollout
 from domino.utils import atomic_write_text
 

@@ -174,7 +174,8 @@ def eta_squared(x: np.ndarray, value: np.ndarray) -> float:
 def load_run(run_dir: str | os.PathLike):
     """(cfg, trainer, iteration) of a run directory's last checkpoint; RunDirError / ValueError otherwise."""
     from domino.runs import CHECKPOINT, RunDirError, load_checkpoint, load_run_config
-    from domino.training.loop import load_trainer_state, make_trainer
+    from domino.training.build import make_trainer
+    from domino.training.loop import load_trainer_state
 
     cfg = load_run_config(Path(run_dir))
     if C.is_baseline(cfg.method):
@@ -195,7 +196,7 @@ def collect(cfg, trainer, fixed: list[dict[str, float]], steps: int, policy: str
             chunk: int = 32, log: Callable[[str], None] = lambda m: None) -> list:
     """One episode per entry of ``fixed`` (pinned settings), ``steps`` long, by the run's agent or random actions."""
     from domino.runs import derive_seed as _seed
-    from domino.training.loop import make_agent
+    from domino.training.build import make_agent
     from domino.training.rollout import make_envs, rollout
 
     episodes = []

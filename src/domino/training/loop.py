@@ -7,18 +7,18 @@ import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 from domino import config as C
 from domino.data import Episode, TrajectoryStore
-from domino.envs import env_dims, env_info, get_model_spec, get_reward_fn, get_termination_fn
+from domino.envs import env_info
 from domino.envs.confounders import draw
 from domino.envs.registry import env_class
-from domino.training import instruments
+from domino.training import instruments, ppo
+from domino.training.build import make_agent, make_trainer  # noqa: F401  (make_trainer: loop.make_trainer callers)
 from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout, setting_key
 from domino.utils import append_jsonl, atomic_torch_save, seed_everything
 
@@ -42,38 +42,6 @@ from domino.runs import derive_seed as _seed
 # ----------------------------------------------------------------------------------------------
 # building blocks shared by `train` and `evaluate`
 # ----------------------------------------------------------------------------------------------
-def make_trainer(cfg: C.RunConfig):
-    """A fresh Trainer for ``cfg`` (its ModelConfig; weights initialised from ``cfg.seed``)."""
-    from domino.training.trainer import Trainer
-
-    obs_dim, act_dim = env_dims(cfg.env)  # as registered: no env is built
-    seed_everything(cfg.seed)
-    return Trainer(cfg.model, obs_dim, act_dim, get_model_spec(cfg.env), seed=cfg.seed, device=cfg.device,
-                   num_confounders=len(env_class(cfg.env).space.names))
-
-
-def make_agent(cfg: C.RunConfig, trainer, num_envs: int, seed: int, random: bool = False,
-               envs: Sequence[gym.Env] | None = None):
-    """CEM-MPC agent on the trainer's world model, the uniform random agent (``random`` or method
-    ``random``), or for method ``oracle`` CEM on the true dynamics of ``envs`` (needs them; no trainer)."""
-    from domino.planning import MPCAgent, RandomAgent
-
-    if cfg.method == "oracle":
-        from domino.planning.oracle import OracleAgent
-
-        if envs is None or len(envs) != num_envs:
-            raise ValueError("the oracle agent plans on the envs it acts in: pass envs")
-        return OracleAgent(envs, cfg.planner.optimizer, seed=seed, threads=cfg.torch_threads)
-    if trainer is not None:
-        act_dim = trainer.world_model.act_dim
-    else:  # a model-free agent: the dims of the envs it acts in (as registered when none are given)
-        act_dim = envs[0].action_space.shape[0] if envs else env_dims(cfg.env)[1]
-    if random or cfg.method == "random":
-        return RandomAgent(act_dim=act_dim, num_envs=num_envs, seed=seed)
-    return MPCAgent.from_config(trainer.world_model, get_reward_fn(cfg.env), get_termination_fn(cfg.env),
-                                cfg.planner, num_envs=num_envs, act_dim=act_dim, seed=seed)
-
-
 @dataclass
 class EvalResult:
     mean_return: float
@@ -540,8 +508,6 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
                  progress: bool = False) -> dict[str, Any]:
     """Evaluate a run directory's last checkpoint on ``split`` (every setting); a JSON-able summary."""
     run_dir = Path(run_dir)
-    from domino.training import ppo
-
     if ppo.is_ppo_run(run_dir):  # `kind: ppo` in config.yaml: a `domino train-ppo` run
         return ppo.evaluate_ppo_run(run_dir, split, episodes, seed, progress)
     cfg = load_run_config(run_dir)

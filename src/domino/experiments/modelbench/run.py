@@ -25,7 +25,7 @@ from domino.experiments.modelbench.metrics import KS, evaluate_model, mean_metri
 from domino.experiments.modelbench.probes import probe_scores
 from domino.experiments.modelbench.summary import summarise, write_outputs
 from domino.methods import METHODS
-from domino.training.loop import make_trainer
+from domino.training.build import make_trainer
 from domino.utils import atomic_write_text
 
 DEFAULT_METHODS: tuple[str, ...] = ("vanilla", "cadm", "tmcl", "mino", "domino", "oracle-context")

@@ -15,7 +15,7 @@ from domino import config as C
 from domino.data.windows import History
 from domino.envs import env_info
 from domino.runs import RunDirError, load_checkpoint, load_run_config
-from domino.training.loop import make_trainer
+from domino.training.build import make_trainer
 from domino.training.ppo.config import PPOConfig
 from domino.training.ppo.rundir import is_ppo_run
 
