@@ -18,7 +18,6 @@ from __future__ import annotations
 import sys
 import time
 
-
 from domino import config as C
 from domino.experiments.baseline import run_baseline
 from domino.training.loop import train
