@@ -474,8 +474,8 @@ def test_early_stopping_stops_and_restores_the_best_weights() -> None:
     for call in range(2):
         warmup = call == 0
         snaps = []
-        before = tr._weights()
-        hist = tr.train(store, epochs=epochs, progress=lambda e, m: snaps.append(tr._weights()))
+        before = tr.weights_copy()
+        hist = tr.train(store, epochs=epochs, progress=lambda e, m: snaps.append(tr.weights_copy()))
         n, best = hist[-1]["epochs_run"], hist[-1]["best_epoch"]
         assert n == len(hist) < epochs and all(h["epochs_run"] == n and h["best_epoch"] == best for h in hist)
         scores = [h["holdout_nll"] for h in hist]

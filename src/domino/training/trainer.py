@@ -27,19 +27,10 @@ from domino.objectives import (
 )
 from domino.objectives.heads import member_segment_assignment
 from domino.objectives.ria import ria_terms, sample_pair_windows
+from domino.training.epochs import EarlyStopping, EpochSetup
 from domino.utils import atomic_torch_save
 
 _EVAL_CHUNK = 4096  # windows per forward pass when scoring the whole store
-
-
-def _improved(best: float, new: float, threshold: float) -> bool:
-    """mbrl-lib's rule: a relative decrease (best - new) / |best| > threshold (written without the division,
-    so best = 0 needs new < 0); a non-finite ``new`` never improves, anything finite beats a non-finite best."""
-    if not math.isfinite(new):
-        return False
-    if not math.isfinite(best):
-        return True
-    return best - new > threshold * abs(best)
 
 
 @dataclasses.dataclass
@@ -50,46 +41,6 @@ class LossTerms:
     relation: torch.Tensor | None = None  # ria: the relational term (Adam 2)
     parts: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # decomposed NCE's two parts
     log: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # detached, the metrics keys
-
-
-@dataclasses.dataclass
-class _EpochSetup:
-    """What the epochs of one ``Trainer.train`` call share."""
-
-    sampler: WindowSampler
-    contrastive: ContrastiveSampler | None
-    boot: torch.Tensor  # [E, W] bootstrap counts
-    lengths: np.ndarray  # [n_ep]
-    lengths_t: torch.Tensor
-    offsets_t: torch.Tensor
-    warmup: bool  # the first call: every head trained on every window
-    per_member: bool  # head_assignment batch_per_member (after the warm-up)
-
-
-class _EarlyStopping:
-    """mbrl-lib's rule on held-out episodes: the score before training is the first best; stop after ``patience``
-    epochs without a relative improvement > ``improvement_threshold``; the best weights are restored."""
-
-    def __init__(self, trainer: "Trainer", holdout: TrajectoryStore, warmup: bool) -> None:
-        self.trainer, self.holdout, self.warmup = trainer, holdout, warmup
-        self.best_nll, self.best_state = trainer.heldout_nll(holdout, warmup), trainer._weights()
-        self.best_epoch, self.since_best = 0, 0
-
-    def after_epoch(self, means: dict[str, float], epoch: int) -> bool:
-        """Score the epoch (``means["holdout_nll"]``); whether to stop."""
-        cfg = self.trainer.config
-        nll = self.trainer.heldout_nll(self.holdout, self.warmup)
-        means["holdout_nll"] = nll
-        if _improved(self.best_nll, nll, cfg.improvement_threshold):
-            self.best_nll, self.best_state, self.best_epoch, self.since_best = nll, self.trainer._weights(), epoch, 0
-        else:
-            self.since_best += 1
-        return self.since_best >= cfg.patience
-
-    def finish(self, history: list[dict[str, float]]) -> None:
-        self.trainer.world_model.load_state_dict(self.best_state)
-        for h in history:
-            h.update(epochs_run=len(history), best_epoch=self.best_epoch, holdout_nll_best=self.best_nll)
 
 
 class Trainer:
@@ -240,7 +191,7 @@ class Trainer:
         self._fit_normalizers(store)
         run = self._epoch_setup(store)
         history: list[dict[str, float]] = []
-        stopping = None if holdout is None else _EarlyStopping(self, holdout, run.warmup)
+        stopping = None if holdout is None else EarlyStopping(self, holdout, run.warmup)
         wm.train()
         for _ in range(epochs):
             means = self._epoch(store, run, len(history) + 1)
@@ -256,7 +207,7 @@ class Trainer:
         wm.eval()
         return history
 
-    def _epoch_setup(self, store: TrajectoryStore) -> _EpochSetup:
+    def _epoch_setup(self, store: TrajectoryStore) -> EpochSetup:
         """What every epoch of one ``train`` call shares: samplers, bootstrap counts, window offsets, head mode."""
         cfg = self.config
         lengths, offsets = self.window_offsets(store)
@@ -266,13 +217,13 @@ class Trainer:
             contrastive = ContrastiveSampler(store, cfg.history, cfg.num_negatives, self.rng, self.device,
                                              positive=cfg.positive)
         warmup = self.train_calls == 0
-        return _EpochSetup(
+        return EpochSetup(
             sampler=sampler, contrastive=contrastive, boot=self._bootstrap(int(offsets[-1])),  # [E, W]
             lengths=lengths, lengths_t=torch.from_numpy(lengths).to(self.device),
             offsets_t=torch.from_numpy(offsets).to(self.device), warmup=warmup,
             per_member=cfg.head_assignment == "batch_per_member" and cfg.num_heads > 1 and not warmup)
 
-    def _epoch(self, store: TrajectoryStore, run: _EpochSetup, epoch: int) -> dict[str, float]:
+    def _epoch(self, store: TrajectoryStore, run: EpochSetup, epoch: int) -> dict[str, float]:
         """One pass (at most ``max_batches_per_epoch`` batches) over the store's windows; the mean of every term."""
         cfg = self.config
         head_of_window = None
@@ -351,7 +302,7 @@ class Trainer:
         head = segment_head_assignment(segment_mean(scores, seg, int(seg_offset[-1])))[seg]  # [W]
         return float(scores.gather(1, head[:, None]).mean())
 
-    def _weights(self) -> dict[str, torch.Tensor]:
+    def weights_copy(self) -> dict[str, torch.Tensor]:
         """A copy of the world model's state_dict (weights, momentum encoder, normalisers)."""
         return {k: v.detach().clone() for k, v in self.world_model.state_dict().items()}
 
