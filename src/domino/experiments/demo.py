@@ -116,11 +116,6 @@ def run_demo(out: Path, env: str, methods: list[str], preset: str = DEMO_PRESET,
     setting) and random rows and normalised scores, write it to ``<out>/<alias>/results.md`` and the PNG curves.
     Returns the run directories by name: the methods, ``oracle`` (seed ``seed``), ``oracle-s<k>``, ``random``."""
     from rich.console import Console
-    from rich.live import Live
-    from rich.table import Table
-
-    from domino.experiments.report import baseline_lines, normalised_scores, plot_learning_curves
-    from domino.runs import read_metrics
 
     console = Console()
     if oracle_seeds < 1:
@@ -138,46 +133,69 @@ def run_demo(out: Path, env: str, methods: list[str], preset: str = DEMO_PRESET,
                   f"oracle ({oracle_seeds} seed{'s' if oracle_seeds > 1 else ''}: the ceiling is the best of them per "
                   f"setting) and random agents at the same planner budget; {len(methods)} processes x 1 "
                   f"thread; run directories under {out}/{alias}/", soft_wrap=True)
+    _run_all(console, [(C.to_dict(configs[m]), str(runs[m])) for m in agents], runs, iterations, len(methods))
+    _write_results(console, out, alias, methods, runs, configs, preset, seed, oracle_seeds)
+    return runs
+
+
+def _status_table(runs: dict[str, Path], iterations: dict[str, int]):
+    """The live table: per run, the iterations done and its last metrics line."""
+    from rich.table import Table
+
+    from domino.runs import read_metrics
 
     def fmt(r: dict | None, key: str, spec: str) -> str:
         return "-" if r is None or r.get(key) is None else format(r[key], spec)
 
-    def status() -> Table:
-        table = Table("method", "iterations done", "test return", "train return", "pred error (test)", "wall s")
-        for m, d in runs.items():
-            rec = read_metrics(d)
-            r = rec[-1] if rec else None
-            table.add_row(m, f"{len(rec)}/{iterations[m]}", fmt(r, "test_return", ".2f"), fmt(r, "train_return", ".2f"),
-                          fmt(r, "pred_error_test", ".4g"), fmt(r, "wall_s", ".0f"))
-        return table
+    table = Table("method", "iterations done", "test return", "train return", "pred error (test)", "wall s")
+    for m, d in runs.items():
+        rec = read_metrics(d)
+        r = rec[-1] if rec else None
+        table.add_row(m, f"{len(rec)}/{iterations[m]}", fmt(r, "test_return", ".2f"), fmt(r, "train_return", ".2f"),
+                      fmt(r, "pred_error_test", ".4g"), fmt(r, "wall_s", ".0f"))
+    return table
 
-    ctx = mp.get_context("spawn")
-    tasks = [(C.to_dict(configs[m]), str(runs[m])) for m in agents]  # learned methods first: they start first
+
+def _log_new_lines(runs: dict[str, Path], iterations: dict[str, int], seen: dict[str, int]) -> None:
+    """Without a terminal: one plain line per newly completed iteration (a log file can hold it)."""
+    from domino.runs import read_metrics
+
+    for m, d in runs.items():
+        rec = read_metrics(d)
+        for r in rec[seen[m]:]:
+            error = "n/a" if r.get("pred_error_test") is None else f"{r['pred_error_test']:.4g}"
+            print(f"demo: {m} iteration {r['iteration']} (of 0-{iterations[m] - 1}) done: test_return "
+                  f"{r['test_return']:.2f}, train_return {r['train_return']:.2f}, pred_error_test {error}, "
+                  f"{r['wall_s']:.0f} s", flush=True)
+        seen[m] = len(rec)
+
+
+def _run_all(console, tasks: list[tuple[dict, str]], runs: dict[str, Path], iterations: dict[str, int],
+             processes: int) -> None:
+    """Every run in a pool of ``processes`` (learned methods first), with a live status table."""
+    from rich.live import Live
+
     seen = {m: 0 for m in runs}
-
-    def log_new_lines() -> None:
-        """Without a terminal: one plain line per newly completed iteration (a log file can hold it)."""
-        for m, d in runs.items():
-            rec = read_metrics(d)
-            for r in rec[seen[m]:]:
-                error = "n/a" if r.get("pred_error_test") is None else f"{r['pred_error_test']:.4g}"
-                print(f"demo: {m} iteration {r['iteration']} (of 0-{iterations[m] - 1}) done: test_return "
-                      f"{r['test_return']:.2f}, train_return {r['train_return']:.2f}, pred_error_test {error}, "
-                      f"{r['wall_s']:.0f} s", flush=True)
-            seen[m] = len(rec)
-
-    with ctx.Pool(len(methods)) as pool, Live(status(), console=console, refresh_per_second=1,
-                                              transient=not console.is_terminal) as live:
+    with mp.get_context("spawn").Pool(processes) as pool, Live(_status_table(runs, iterations), console=console,
+                                                               refresh_per_second=1,
+                                                               transient=not console.is_terminal) as live:
         pending = pool.map_async(_run_one, tasks, chunksize=1)
         while not pending.ready():
             time.sleep(2.0)
-            live.update(status())
+            live.update(_status_table(runs, iterations))
             if not console.is_terminal:
-                log_new_lines()
+                _log_new_lines(runs, iterations, seen)
         pending.get()  # re-raise a worker's error
-        live.update(status())
+        live.update(_status_table(runs, iterations))
         if not console.is_terminal:
-            log_new_lines()
+            _log_new_lines(runs, iterations, seen)
+
+
+def _write_results(console, out: Path, alias: str, methods: list[str], runs: dict[str, Path], configs: dict,
+                   preset: str, seed: int, oracle_seeds: int) -> None:
+    """The curves, ``results.md`` and the printed headline and table."""
+    from domino.experiments.report import baseline_lines, normalised_scores, plot_learning_curves
+
     learned = {m: runs[m] for m in methods}
     for m in methods:
         plot_learning_curves({m: runs[m]}, runs[m] / "learning_curves.png", title=f"{m} on {alias}")
@@ -196,4 +214,3 @@ def run_demo(out: Path, env: str, methods: list[str], preset: str = DEMO_PRESET,
     console.print(text, markup=False, highlight=False, soft_wrap=True)  # markdown lines stay whole
     console.print(f"table: {results}; learning curves: {comparison} (and learning_curves.png in each run directory)",
                   soft_wrap=True)
-    return runs
