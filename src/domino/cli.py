@@ -9,6 +9,8 @@ from typing import Optional
 
 import typer
 
+from domino.runs import run_name  # light: yaml, numpy (the CLI imports its heavy parts lazily)
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
@@ -98,7 +100,7 @@ def train(
             cfg = C.build_config(env, method, preset, seed, C.parse_overrides(set_))
         from domino.envs import env_info
 
-        out = out or _out_dir(str(Path("runs") / env_info(cfg.env).alias / f"{cfg.method}-{cfg.preset}-s{cfg.seed}"))
+        out = out or _out_dir(str(Path("runs") / run_name(env_info(cfg.env).alias, cfg.method, cfg.preset, cfg.seed)))
         records = run_train(cfg, out, progress=progress, log=lambda m: typer.echo(m, err=True), restart=restart)
     except _user_errors() as exc:
         _fail(exc)
@@ -126,7 +128,7 @@ def baseline(
         C.check_seed(seed, "--seed")
         out = _out_dir(out_)
         cfg = C.build_config(env, agent, preset, seed, C.parse_overrides(set_))
-        out = out or _out_dir(str(Path("runs") / env_info(cfg.env).alias / f"{agent}-{cfg.preset}-s{cfg.seed}"))
+        out = out or _out_dir(str(Path("runs") / run_name(env_info(cfg.env).alias, agent, cfg.preset, cfg.seed)))
         record = run_baseline(cfg, out, progress=True, log=lambda m: typer.echo(m, err=True))[-1]
     except _user_errors() as exc:
         _fail(exc)
@@ -331,7 +333,7 @@ def train_ppo(
             cfg = ppo.build_ppo_config(env, preset, seed, C.parse_overrides(set_), encoder=encoder, steps=steps)
         from domino.envs import env_info
 
-        out = out or _out_dir(str(Path("runs") / env_info(cfg.env).alias / f"{cfg.method}-{cfg.preset}-s{cfg.seed}"))
+        out = out or _out_dir(str(Path("runs") / run_name(env_info(cfg.env).alias, cfg.method, cfg.preset, cfg.seed)))
         records = ppo.train_ppo(cfg, out, progress=progress, log=lambda m: typer.echo(m, err=True), restart=restart)
     except _user_errors() as exc:
         _fail(exc)

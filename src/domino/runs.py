@@ -125,6 +125,12 @@ def _holder(fd: int) -> str:
     return "unknown"
 
 
+def run_name(alias: str, name: str, preset: str, seed: int) -> str:
+    """The default run directory name under a root, ``<env alias>/<method or variant>-<preset>-s<seed>`` (what
+    ``domino train``/``baseline``/``train-ppo`` use under ``runs/``, ``domino sweep`` and ``domino demo``)."""
+    return f"{alias}/{name}-{preset}-s{seed}"
+
+
 @contextmanager
 def writing(run_dir: str | os.PathLike) -> Iterator[Path]:
     """The one way a command writes a run directory: ``--out`` checked (``check_out_dir``), made, locked for the

@@ -15,6 +15,7 @@ from typing import Any, Mapping
 
 from domino import config as C
 from domino.envs import env_info
+from domino.runs import run_name
 
 REFERENCE_AGENTS = ("oracle", "random")
 DEMO_PRESET = "demo-learn"  # the best measured small-budget configuration (preset `learn`, 4 iterations)
@@ -127,7 +128,7 @@ def run_demo(out: Path, env: str, methods: list[str], preset: str = DEMO_PRESET,
     agents.update({"oracle": ("oracle", seed), **{f"oracle-s{s}": ("oracle", s) for s in extra}, "random": ("random", seed)})
     configs = {k: C.build_config(env, m, preset, s) for k, (m, s) in agents.items()}  # validate everything first
     alias = env_info(env).alias
-    runs = {k: Path(out) / alias / f"{m}-{preset}-s{s}" for k, (m, s) in agents.items()}
+    runs = {k: Path(out) / run_name(alias, m, preset, s) for k, (m, s) in agents.items()}
     iterations = {k: (1 if m in REFERENCE_AGENTS else configs[k].iterations) for k, (m, _) in agents.items()}
     console.print(f"demo: {', '.join(methods)} on {env_info(env).id}, preset {preset!r}, seed {seed}, then the "
                   f"oracle ({oracle_seeds} seed{'s' if oracle_seeds > 1 else ''}: the ceiling is the best of them per "

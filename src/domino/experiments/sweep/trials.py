@@ -13,7 +13,7 @@ from domino import config as C
 from domino.envs import env_info
 from domino.experiments.sweep.config import Variant, _names, parse_seeds, ppo_method
 from domino.planning.oracle import NoTrueDynamicsError, has_true_dynamics
-from domino.runs import CONFIG, RunDirError, load_run_config, read_metrics
+from domino.runs import CONFIG, RunDirError, load_run_config, read_metrics, run_name
 from domino.training.ppo import (
     build_ppo_config,
     list_ppo_presets,
@@ -99,14 +99,14 @@ def plan_trials(envs: Iterable[str] | str, methods: Iterable[str] | str, seeds: 
                     continue
                 cfg = C.build_config(env, method, preset, seed, {**dict(overrides or {}), **extra})
                 base = variant.name if variant is not None else cfg.method
-                name = f"{alias}/{base}-{cfg.preset}-s{cfg.seed}"
+                name = run_name(alias, base, cfg.preset, cfg.seed)
                 if name in seen:  # e.g. "DOMINO" and "domino"
                     continue
                 seen.add(name)
                 if cfg.method == "oracle":
                     if not has_true_dynamics(cfg.env):
                         raise NoTrueDynamicsError(f"{cfg.env} has no true-dynamics model for the oracle agent")
-                trial = Trial(name, cfg, out / alias / f"{base}-{cfg.preset}-s{cfg.seed}", variant)
+                trial = Trial(name, cfg, out / name, variant)
                 _check_run_dir(trial)
                 trials.append(trial)
     return trials
@@ -121,8 +121,8 @@ def _ppo_trial(env: str, alias: str, ppo: tuple[str, str | None], variant: Varia
     if enc_method is not None:
         cfg.method, cfg.encoder, cfg.encoder_method = method, str(encoder.resolve()), enc_method
     base = variant.name if variant is not None else method
-    run_dir = out / alias / f"{base}-{cfg.preset}-s{cfg.seed}"
-    return Trial(f"{alias}/{base}-{cfg.preset}-s{cfg.seed}", cfg, run_dir, variant,
+    name = run_name(alias, base, cfg.preset, cfg.seed)
+    return Trial(name, cfg, out / name, variant,
                  encoder if enc_method is not None else None)
 
 
