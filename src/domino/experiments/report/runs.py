@@ -126,12 +126,11 @@ def _curves(runs: list[Path], key: str) -> np.ndarray:
     return np.asarray([[np.nan if v is None else v for v in s[:n]] for s in series], dtype=float)
 
 
-def _last_values(dirs: list[Path], key: str, sub: str | None = None) -> list[float]:
-    """``key`` (``record[key][sub]`` for a mapping) of every run's last metrics line that has it."""
+def _last_values(last: list[dict], key: str, sub: str | None = None) -> list[float]:
+    """``key`` (``record[key][sub]`` for a mapping) of every run's last metrics line (``last``) that has it."""
     out = []
-    for d in dirs:
-        records = read_metrics(d)
-        v = records[-1].get(key) if records else None
+    for record in last:
+        v = record.get(key)
         if isinstance(v, Mapping):
             v = v.get(sub) if sub is not None else None
         if isinstance(v, (int, float)) and np.isfinite(v):

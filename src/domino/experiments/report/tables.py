@@ -232,10 +232,11 @@ def _instrument_table(group: Mapping[str, Any]) -> list[str]:
             continue
         dirs = [Path(p) for p in e["runs"]]
         h = (_config_value(dirs[0], "planner") or {}).get("horizon")
-        cells = [_last_values(dirs, "plan_imagined_return"), _last_values(dirs, "plan_real_return"),
-                 _last_values(dirs, "test_plan_imagined_return"), _last_values(dirs, "test_plan_real_return"),
-                 _last_values(dirs, "kstep_mse_reward_dims", "1"), _last_values(dirs, "kstep_mse_reward_dims", str(h)),
-                 _last_values(dirs, "fresh_nll"), _last_values(dirs, "grad_steps"), _last_values(dirs, "epochs_run")]
+        last = [records[-1] for records in map(read_metrics, dirs) if records]  # each metrics file read once
+        cells = [_last_values(last, "plan_imagined_return"), _last_values(last, "plan_real_return"),
+                 _last_values(last, "test_plan_imagined_return"), _last_values(last, "test_plan_real_return"),
+                 _last_values(last, "kstep_mse_reward_dims", "1"), _last_values(last, "kstep_mse_reward_dims", str(h)),
+                 _last_values(last, "fresh_nll"), _last_values(last, "grad_steps"), _last_values(last, "epochs_run")]
         if not any(cells[:7]):
             continue
         fmt = lambda v, d: f"{np.mean(v):.{d}f}" if v else "–"  # noqa: E731
