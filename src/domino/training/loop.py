@@ -115,7 +115,7 @@ def evaluate_protocol(cfg: C.RunConfig, trainer, it: int, test_settings: list[di
         settings = _random_train_settings(cfg, n_train, _seed(cfg.seed, 4))
         train_eval = evaluate_agent(cfg, trainer, "train", 1, _seed(cfg.seed, it, 5), settings,
                                     on_step=lambda n: advance(n * n_train))
-    pred_error = None if trainer is None else trainer.one_step_error(_store_of(test.episodes))
+    pred_error = None if trainer is None else trainer.one_step_error(TrajectoryStore(test.episodes))
     return Evaluated(test, train_eval, pred_error)
 
 
@@ -357,7 +357,7 @@ def _fresh_data_instruments(cfg: C.RunConfig, trainer, episodes: list[Episode], 
                             time_limit: int) -> dict[str, Any]:
     """The model that planned ``episodes`` (not trained on them yet) scored on them: imagined vs real return and
     k-step errors of its plans (``plan_*``, ``kstep_*``), one-step NLL and MSE (``fresh_nll``, ``fresh_one_step_mse``)."""
-    fresh = _store_of(episodes)
+    fresh = TrajectoryStore(episodes)
     return {**_plan_check(cfg, trainer, episodes, _seed(cfg.seed, it, 6), time_limit),
             "fresh_nll": trainer.heldout_nll(fresh), "fresh_one_step_mse": trainer.one_step_error(fresh)}
 
@@ -370,13 +370,6 @@ def _training_instruments(losses: list[dict[str, float]], grad_steps: int) -> di
     if losses and "holdout_nll" in losses[0]:
         out["holdout_nll_by_epoch"] = [round(float(l["holdout_nll"]), 5) for l in losses]
     return out
-
-
-def _store_of(episodes: list[Episode]) -> TrajectoryStore:
-    store = TrajectoryStore()
-    for ep in episodes:
-        store.add(ep)
-    return store
 
 
 def _short(losses: dict) -> dict:
@@ -532,5 +525,5 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
         "run_dir": str(run_dir), "env": cfg.env, "method": cfg.method, "iteration": iteration,
         "split": split, "episodes_per_setting": n, "mean_return": result.mean_return,
         "return_by_setting": result.by_setting,
-        "pred_error": None if trainer is None else trainer.one_step_error(_store_of(result.episodes)),
+        "pred_error": None if trainer is None else trainer.one_step_error(TrajectoryStore(result.episodes)),
     }
