@@ -545,3 +545,18 @@ def test_learning_vs_budget_table_normalises_every_iteration(root: Path) -> None
     assert train0 == pytest.approx(-0.29) and test0 == pytest.approx(-0.495, abs=0.006)
     assert float(trim_mean([-0.59] * 3 + [-0.4] * 3, 0.25)) == pytest.approx(-0.495)
     assert "| method | seeds | 100 | 200 |" in text
+
+
+def test_learning_vs_budget_cells_use_the_seeds_that_reached_them(tmp_path: Path) -> None:
+    """An unfinished seed ends its row's full cells: vanilla seed 0 has 3 iterations, seed 1 two. Oracle/random
+    denominators are 1000; seed 0 scores 0, 0.5, 1 (train and both test settings), seed 1 scores 0, 1. Iteration 1:
+    train mean 0.75, test IQM of (0.5, 0.5, 1, 1) = 0.75; iteration 2 is seed 0's alone, marked (1)."""
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
+    tests = [{S1: -1100.0 + 1000 * f, S2: -1300.0 + 1000 * f} for f in (0.0, 0.5, 1.0)]
+    write_run(tmp_path, "vanilla", 0, tests, [-1200.0, -700.0, -200.0])
+    write_run(tmp_path, "vanilla", 1, [tests[0], tests[2]], [-1200.0, -200.0])
+    text = report(tmp_path, tmp_path / "out", reps=50)
+    (row,) = [line for line in text.splitlines() if line.startswith("| vanilla | 2 |") and " / " in line]
+    assert [c.strip() for c in row.strip("|").split("|")][2:] == ["0.00 / 0.00", "0.75 / 0.75", "1.00 / 1.00 (1)"]
+    assert "| method | seeds | 100 | 200 | 300 |" in text

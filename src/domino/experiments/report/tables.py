@@ -200,22 +200,22 @@ def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
         if e["ppo"]:
             continue
         runs = load_runs(e["runs"])
-        n_it = min(len(r.records) for r in runs)
+        longest = max(runs, key=lambda r: len(r.records))
         cells = []
-        for i in range(n_it):
-            cut = [replace(r, records=r.records[: i + 1]) for r in runs]
+        for i in range(len(longest.records)):  # each cell over the seeds that reached it (unfinished runs: fewer)
+            cut = [replace(r, records=r.records[: i + 1]) for r in runs if len(r.records) > i]
             entry = _method_entry(cut, oracle, random, reps=1, seed=0)
             train = "–" if entry["train_norm_mean"] is None else f"{entry['train_norm_mean'][0]:.2f}"
             test = "–" if entry["test_iqm"] is None else f"{entry['test_iqm'][0]:.2f}"
-            cells.append(f"{train} / {test}")
-        row_steps = [int(_num(r.get("env_steps"))) for r in runs[0].records[:n_it]]
+            cells.append(f"{train} / {test}" + (f" ({len(cut)})" if len(cut) < len(runs) else ""))
+        row_steps = [int(_num(r.get("env_steps"))) for r in longest.records]
         steps = row_steps if steps is None or len(row_steps) > len(steps) else steps
         lines.append((e["label"], len(runs), cells))
     if not lines:
         return []
     width = max(len(c) for _, _, c in lines)
     head = ["\nLearning vs budget: train-split normalised mean / test-split normalised IQM (point estimates over "
-            "seeds) after each iteration, by env steps collected:\n",
+            "seeds) after each iteration, by env steps collected; (n): only n of the row's seeds have reached that iteration:\n",
             "| method | seeds | " + " | ".join(f"{s:,}" for s in steps[:width]) + " |",
             "|---|---:|" + "---:|" * width]
     return head + [f"| {label} | {n} | " + " | ".join(c + [""] * (width - len(c))) + " |" for label, n, c in lines]
