@@ -16,8 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+import torch
 import yaml
 
+from domino.envs import env_info
+from domino.envs.registry import env_class
 from domino.methods import METHODS, ModelConfig, model_config
 from domino.planning.agent import PlannerConfig
 from domino.planning.cem import CEMConfig
@@ -274,8 +277,6 @@ def check_device(device: Any, key: str = "device") -> None:
         return
     if device not in DEVICES:
         raise ConfigError(f"{key} must be one of {', '.join(DEVICES)}, got {device!r}")
-    import torch
-
     if not torch.cuda.is_available():
         raise ConfigError(f"{key}={device!r} is not available on this machine (torch sees no CUDA GPU); use {key}=cpu")
 
@@ -292,8 +293,6 @@ def build_config(
     For the reference agents (``oracle``, ``random``) ``model.*`` values do not apply (there is no model)
     and are dropped, and ``iterations`` is 1: they are evaluated once, with the run's planner and protocol.
     """
-    from domino.envs import env_info
-
     check_seed(seed)
     info = env_info(env)
     method = canonical_method(method)
@@ -379,8 +378,6 @@ def _model(method: str, env: str, values: Mapping[str, Any]) -> ModelConfig | No
         return None
     values = dict(values)
     if "num_contexts" not in values:
-        from domino.envs.registry import env_class
-
         values["num_contexts"] = len(env_class(env).space.names)
     return _section("model", lambda: model_config(method, **values))
 
@@ -443,8 +440,6 @@ REFERENCE_EPISODE_LENGTH = {"Hopper": 500, "CartPoleSwingUp": 500, "Pendulum": 5
 
 def episode_length(setting: int | str, env_id: str) -> int:
     """Resolve ``200`` / ``"env"`` / ``"reference"`` to a number of steps for ``env_id``."""
-    from domino.envs import env_info
-
     info = env_info(env_id)
     if setting == "env":
         return info.max_episode_steps

@@ -18,6 +18,9 @@ iteration, iterations 0, 1, ... in order), ``checkpoint.pt`` (the state after th
   results tree keeps only ``config.yaml`` and ``metrics.jsonl``): it is complete.
 * **config.yaml describes work that was done.** A fresh run writes it before its first iteration; an
   extend (more iterations) rewrites it only after the first new iteration completed.
+
+The CLI imports this module at startup (``domino --help`` stays free of torch): torch, ``domino.config`` and
+``domino.utils`` (which imports torch) are imported inside the functions that need them.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Small shared helpers: the one seeding entry point and atomic file writes."""
+"""Small shared helpers: the one seeding entry point, atomic file writes and JSON-ready values."""
 
 from __future__ import annotations
 
@@ -62,3 +62,17 @@ def append_jsonl(path: str | os.PathLike, record: dict) -> None:
         f.write(line)
         f.flush()
         os.fsync(f.fileno())
+
+
+def jsonable(x: Any) -> Any:
+    """``x`` with dict keys as strings, tuples as lists, NumPy scalars as Python numbers and non-finite floats as
+    None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x

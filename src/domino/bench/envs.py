@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import domino.envs as envs
 from domino.utils import seed_everything
 
 
@@ -53,8 +54,6 @@ def run(steps: int = 2000, repeats: int = 3) -> list[dict]:
     exactly; env and bare loops alternate ``repeats`` times and the best of each is kept, so that
     load from other processes hits both alike. Classic envs reset at episode ends as usual.
     """
-    import domino.envs as envs
-
     if steps < 1 or repeats < 1:
         raise ValueError(f"steps and repeats must be positive integers, got steps={steps}, repeats={repeats}")
     rows = []

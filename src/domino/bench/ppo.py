@@ -17,21 +17,21 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 import torch
 
+from domino.envs import env_info
+from domino.training import ppo
+from domino.training.rollout import make_envs
 ENV = "halfcheetah-m-d"
 
 
 def _envs(env: str, count: int):
-    from domino.training.rollout import make_envs
-
     return make_envs(env, "train", count, _episode_steps(env))
 
 
 def _episode_steps(env: str) -> int:
-    from domino.envs import env_info
-
     return env_info(env).max_episode_steps
 
 
@@ -57,8 +57,6 @@ def time_env_only(env: str, steps: int, num_envs: int = 10, seed: int = 0) -> fl
 
 def time_ours(env: str, steps: int, seed: int = 0, encoder: str | Path | None = None) -> float:
     """Env steps/s of our PPO (paper sizes) over ``steps`` env steps (collection + updates)."""
-    from domino.training import ppo
-
     cfg = ppo.build_ppo_config(env, "paper", seed, {"total_steps": steps}, encoder=encoder)
     enc = ppo.load_encoder(encoder, cfg.env) if encoder is not None else None
     envs = _envs(env, cfg.num_envs)
@@ -92,11 +90,7 @@ def time_sb3(env: str, steps: int, seed: int = 0) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from domino.envs import env_info
-
     info = env_info(env)
-    import gymnasium as gym
-
     venv = DummyVecEnv([lambda: gym.make(info.id, split="train") for _ in range(10)])
     venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0, gamma=0.99)
     model = PPO(

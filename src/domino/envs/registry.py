@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import importlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -65,8 +66,6 @@ def env_info(env_id: str) -> EnvInfo:
     for info in ENVS.values():
         if env_id.lower() in (info.alias, info.id.lower()):
             return info
-    import difflib
-
     names = [i.alias for i in ENVS.values()] + [i.id.lower() for i in ENVS.values()]
     close = difflib.get_close_matches(env_id.lower(), names, n=1, cutoff=0.6)
     hint = f"did you mean {close[0]!r}? " if close else ""

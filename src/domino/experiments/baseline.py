@@ -18,6 +18,7 @@ import torch
 
 from domino import config as C
 from domino import runs
+from domino.planning.oracle import NoTrueDynamicsError, has_true_dynamics
 from domino.runs import METRICS, prepare_run_dir, read_metrics
 from domino.training.loop import eval_steps, evaluate_protocol
 from domino.training.rollout import evaluation_settings
@@ -34,8 +35,6 @@ def run_baseline(cfg: C.RunConfig, run_dir: str | Path, progress: bool = False,
     if not C.is_baseline(cfg.method):
         raise C.ConfigError(f"unknown agent {cfg.method!r}; valid agents: {', '.join(C.BASELINE_AGENTS)}")
     if cfg.method == "oracle":
-        from domino.planning.oracle import NoTrueDynamicsError, has_true_dynamics
-
         if not has_true_dynamics(cfg.env):
             raise NoTrueDynamicsError(f"{cfg.env} has no true-dynamics model for the oracle agent")
     C.validate(cfg)

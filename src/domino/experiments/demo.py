@@ -15,7 +15,10 @@ from typing import Any, Mapping
 
 from domino import config as C
 from domino.envs import env_info
-from domino.runs import run_name
+from domino.experiments.baseline import run_baseline
+from domino.experiments.report import baseline_lines, normalised_scores, plot_learning_curves, scores_markdown
+from domino.runs import read_metrics, run_name
+from domino.training.loop import train
 
 REFERENCE_AGENTS = ("oracle", "random")
 DEMO_PRESET = "demo-learn"  # the best measured small-budget configuration (preset `learn`, 4 iterations)
@@ -27,12 +30,8 @@ def _run_one(args: tuple[dict, str]) -> str:
     cfg_dict, run_dir = args
     cfg = C.from_dict(cfg_dict)
     if cfg.method in REFERENCE_AGENTS:
-        from domino.experiments.baseline import run_baseline
-
         run_baseline(cfg, run_dir, progress=False, log=lambda m: None)
     else:
-        from domino.training.loop import train
-
         train(cfg, run_dir, progress=False, log=lambda m: None)
     return run_dir
 
@@ -95,8 +94,6 @@ def demo_markdown(runs: dict[str, Path], title: str, plot: str | None = None, ce
     """Markdown of the demo's runs: per group the headline (``demo_headline``), then the summary table with the
     oracle ceiling and random rows (normalised scores, the IQM column first) and the test return per setting, from
     exactly these run directories. ``ceiling``: as for ``normalised_scores`` (the demo: the best oracle seed)."""
-    from domino.experiments.report import normalised_scores, scores_markdown
-
     groups = normalised_scores(list(runs.values()), ceiling=ceiling)
     md = [f"# {title}\n"]
     for env, env_groups in groups.items():
@@ -143,8 +140,6 @@ def _status_table(runs: dict[str, Path], iterations: dict[str, int]):
     """The live table: per run, the iterations done and its last metrics line."""
     from rich.table import Table
 
-    from domino.runs import read_metrics
-
     def fmt(r: dict | None, key: str, spec: str) -> str:
         return "-" if r is None or r.get(key) is None else format(r[key], spec)
 
@@ -159,8 +154,6 @@ def _status_table(runs: dict[str, Path], iterations: dict[str, int]):
 
 def _log_new_lines(runs: dict[str, Path], iterations: dict[str, int], seen: dict[str, int]) -> None:
     """Without a terminal: one plain line per newly completed iteration (a log file can hold it)."""
-    from domino.runs import read_metrics
-
     for m, d in runs.items():
         rec = read_metrics(d)
         for r in rec[seen[m]:]:
@@ -195,8 +188,6 @@ def _run_all(console, tasks: list[tuple[dict, str]], runs: dict[str, Path], iter
 def _write_results(console, out: Path, alias: str, methods: list[str], runs: dict[str, Path], configs: dict,
                    preset: str, seed: int, oracle_seeds: int) -> None:
     """The curves, ``results.md`` and the printed headline and table."""
-    from domino.experiments.report import baseline_lines, normalised_scores, plot_learning_curves
-
     learned = {m: runs[m] for m in methods}
     for m in methods:
         plot_learning_curves({m: runs[m]}, runs[m] / "learning_curves.png", title=f"{m} on {alias}")

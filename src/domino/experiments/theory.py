@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from domino.objectives import info_nce, info_nce_bound
+from domino.utils import atomic_write_bytes, atomic_write_text
 
 DEFAULT_CARDINALITIES: tuple[int, ...] = (16, 16, 16)  # N = 3 confounders, I(u_i; T) = log 16 = 2.77 nats each
 DEFAULT_KS: tuple[int, ...] = tuple(2**j for j in range(1, 11))  # 2 … 1024
@@ -196,8 +197,6 @@ def plot(payload: dict[str, Any]) -> bytes:
 
 
 def write_outputs(payload: dict[str, Any], out: str | os.PathLike) -> None:
-    from domino.utils import atomic_write_bytes, atomic_write_text
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "theory.json", json.dumps(payload, indent=1) + "\n")

@@ -60,6 +60,14 @@ import numpy as np
 import torch
 
 from domino import config as C
+from domino.data import TrajectoryStore
+from domino.envs.registry import env_class
+from domino.experiments.modelbench import centroid_accuracy, context_groups, probe_data, r2_matrix
+from domino.runs import CHECKPOINT, RunDirError, derive_seed, load_checkpoint, load_run_config
+from domino.training.build import make_agent, make_trainer
+from domino.training.loop import load_trainer_state
+from domino.training.rollout import make_envs, rollout
+from domino.utils import atomic_write_bytes, atomic_write_text, jsonable
 
 POLICIES = ("agent", "random")
 
@@ -76,8 +84,6 @@ def _nominal(values: Sequence[float]) -> float:
 
 def f2_settings(env_id: str) -> list[dict[str, Any]]:
     """The 5 F.2 settings: [{"label", "split", "values": {name: value}}] (see the module docstring)."""
-    from domino.envs.registry import env_class
-
     space = env_class(env_id).space
     train, test = space.resolve("train"), space.resolve("test")
     names = list(space.names)
@@ -96,8 +102,6 @@ def f2_settings(env_id: str) -> list[dict[str, Any]]:
 def f1_sweeps(env_id: str, max_values: int = 7) -> dict[str, dict[str, Any]]:
     """Per confounder: {"values": its values over train ∪ test (at most ``max_values``, evenly spaced, extremes
     kept), "fixed": the others at their nominal value, "train_range": (min, max) of its train set}."""
-    from domino.envs.registry import env_class
-
     space = env_class(env_id).space
     train, test = space.resolve("train"), space.resolve("test")
     nominal = {n: _nominal(train[n]) for n in space.names}
@@ -173,10 +177,6 @@ def eta_squared(x: np.ndarray, value: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------------
 def load_run(run_dir: str | os.PathLike):
     """(cfg, trainer, iteration) of a run directory's last checkpoint; RunDirError / ValueError otherwise."""
-    from domino.runs import CHECKPOINT, RunDirError, load_checkpoint, load_run_config
-    from domino.training.build import make_trainer
-    from domino.training.loop import load_trainer_state
-
     cfg = load_run_config(Path(run_dir))
     if C.is_baseline(cfg.method):
         raise ValueError(f"{str(run_dir)!r} is a {cfg.method!r} reference run: no context to visualise")
@@ -195,17 +195,13 @@ def load_run(run_dir: str | os.PathLike):
 def collect(cfg, trainer, fixed: list[dict[str, float]], steps: int, policy: str, seed: int,
             chunk: int = 32, log: Callable[[str], None] = lambda m: None) -> list:
     """One episode per entry of ``fixed`` (pinned settings), ``steps`` long, by the run's agent or random actions."""
-    from domino.runs import derive_seed as _seed
-    from domino.training.build import make_agent
-    from domino.training.rollout import make_envs, rollout
-
     episodes = []
     for start in range(0, len(fixed), chunk):
         part = fixed[start:start + chunk]
         t0 = time.perf_counter()
         envs = make_envs(cfg.env, "test", len(part), steps, part)
-        agent = make_agent(cfg, trainer, len(envs), _seed(seed, 7, start), random=policy == "random", envs=envs)
-        episodes += rollout(envs, agent, steps, [_seed(seed, 8, start + i) for i in range(len(envs))])
+        agent = make_agent(cfg, trainer, len(envs), derive_seed(seed, 7, start), random=policy == "random", envs=envs)
+        episodes += rollout(envs, agent, steps, [derive_seed(seed, 8, start + i) for i in range(len(envs))])
         for env in envs:
             env.close()
         log(f"visualize: {start + len(part)}/{len(fixed)} episodes ({policy} policy, {steps} steps, "
@@ -221,9 +217,6 @@ def run_visualize(run_dir: str | os.PathLike, out: str | os.PathLike | None = No
                   points_per_setting: int = 150, tsne: bool = True, seed: int = 0,
                   log: Callable[[str], None] = lambda m: None) -> dict[str, Any]:
     """Collect, encode, embed, probe; write the figures, visualize.json and visualize.md; return the JSON."""
-    from domino.data import TrajectoryStore
-    from domino.experiments.modelbench import context_groups, probe_data, r2_matrix
-
     t_start = time.perf_counter()
     _check_args(policy, episode_length=episode_length, episodes=episodes, sweep_episodes=sweep_episodes,
                 max_values=max_values, points_per_setting=points_per_setting)
@@ -311,8 +304,6 @@ def _f2_view(x: np.ndarray, ep_of: np.ndarray, plan: list, num_settings: int, gr
              points_per_setting: int, tsne: bool, seed: int) -> dict[str, Any]:
     """Appendix F.2: up to ``points_per_setting`` windows of each setting (``sel``), each group's PCA (and t-SNE)
     embedding, explained variance and nearest-centroid accuracy."""
-    from domino.experiments.modelbench import centroid_accuracy
-
     purpose = np.array([plan[e][0] for e in ep_of])
     f2_idx = np.array([plan[e][1] if plan[e][0] == "f2" else -1 for e in ep_of])
     rng = np.random.default_rng(seed)
@@ -461,10 +452,7 @@ def _caveats(payload: dict[str, Any]) -> list[str]:
 
 
 def _write_text(payload: dict[str, Any], out: Path) -> None:
-    from domino.experiments.modelbench import _jsonable
-    from domino.utils import atomic_write_text
-
-    atomic_write_text(out / "visualize.json", json.dumps(_jsonable(payload), indent=1) + "\n")
+    atomic_write_text(out / "visualize.json", json.dumps(jsonable(payload), indent=1) + "\n")
     atomic_write_text(out / "visualize.md", markdown(payload))
 
 
@@ -475,8 +463,6 @@ def write_outputs(payload: dict[str, Any], embeddings: dict[str, dict[str, np.nd
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from domino.utils import atomic_write_bytes
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

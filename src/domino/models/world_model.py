@@ -16,6 +16,7 @@ from domino.envs.registry import ModelSpec
 from domino.methods import ModelConfig
 from domino.models.encoder import ContextEncoder, MomentumEncoder
 from domino.models.ensemble import MultiHeadEnsemble
+from domino.objectives.ria import RelationHead
 
 
 class FixedParts(NamedTuple):
@@ -96,8 +97,6 @@ class WorldModel(nn.Module):
         self.relation: nn.Module | None = None
         if config.uses_relation:
             # RIA's relational head on pairs of contexts (built last: the other parts' init equals cadm's)
-            from domino.objectives.ria import RelationHead
-
             self.relation = RelationHead(self.context_size, config.ria_head, generator=generator)
 
     # ---- normalisers ------------------------------------------------------------------------

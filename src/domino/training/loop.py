@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -405,8 +406,6 @@ class _Progress:
     """
 
     def __init__(self, enabled: bool, cfg: C.RunConfig, start: int, log: Callable[[str], None] = print) -> None:
-        import sys
-
         self.enabled, self.cfg, self.log = enabled, cfg, log
         self.tty = enabled and sys.stderr.isatty()
         self.task = None

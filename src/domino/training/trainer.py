@@ -10,7 +10,7 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
-from domino.data.processing import model_target
+from domino.data.processing import model_target, next_obs_from_target
 from domino.data.store import TrajectoryStore, confounder_vector
 from domino.data.windows import ContrastiveSampler, WindowBatch, WindowSampler
 from domino.envs.registry import ModelSpec
@@ -144,8 +144,6 @@ class Trainer:
                 target = wm.target_norm(model_target(b.obs[:, :1], b.next_obs[:, :1], spec))  # [B, 1, o]
                 score = gaussian_nll(mean_n, logvar, target[None, :, :, None].expand_as(mean_n)).mean(0)[:, 0]
             else:
-                from domino.data.processing import next_obs_from_target
-
                 target = wm.target_norm.inverse(mean_n.mean(0))  # [B, 1, H, o]
                 pred = next_obs_from_target(b.obs[:, :1, None].expand_as(target), target, spec)
                 score = (pred - b.next_obs[:, :1, None]).square().mean(-1)[:, 0]  # [B, H]

@@ -76,7 +76,7 @@ from domino.experiments.modelbench.run import (
     run_modelbench,
     split_epochs,
 )
-from domino.experiments.modelbench.summary import ORACLE_METHOD, _jsonable, markdown, plot, summarise, write_outputs
+from domino.experiments.modelbench.summary import ORACLE_METHOD, markdown, plot, summarise, write_outputs
 
 __all__ = [
     "DATA_VERSION", "DEFAULT_METHODS", "KS", "ORACLE_METHOD", "RIDGE_ALPHAS", "CorrelatedAgent", "DataSpec",
@@ -85,5 +85,5 @@ __all__ = [
     "mean_metrics", "open_loop_errors", "parse_methods", "parse_seeds", "plot", "probe_data", "probe_scores",
     "probe_split", "r2_matrix", "repeated_train_settings", "ridge_r2", "run_buffer", "run_modelbench",
     "split_by_setting", "split_epochs", "summarise", "window_scores", "write_outputs", "zero_change_error",
-    "zero_change_kstep", "_jsonable",
+    "zero_change_kstep",
 ]

@@ -11,7 +11,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from domino.utils import atomic_write_bytes, atomic_write_text
+from domino.utils import atomic_write_bytes, atomic_write_text, jsonable
 
 ORACLE_METHOD = "oracle-context"
 _GRAD_TERMS = ["pred", "backward", "nce", "nce_traj", "nce_cross", "ria_dist", "ria_relation"]  # column order
@@ -230,21 +230,9 @@ def plot(payload: dict[str, Any]) -> bytes:
     return buf.getvalue()
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
-
-
 def write_outputs(payload: dict[str, Any], out: str | os.PathLike) -> None:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "modelbench.json", json.dumps(_jsonable(payload), indent=1) + "\n")
+    atomic_write_text(out / "modelbench.json", json.dumps(jsonable(payload), indent=1) + "\n")
     atomic_write_text(out / "modelbench.md", markdown(payload))
     atomic_write_bytes(out / "modelbench.png", plot(payload))
