@@ -5,6 +5,7 @@ commands a table needs; and the cost per collected env step of a run."""
 from __future__ import annotations
 
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -273,10 +274,26 @@ def _group(env: str, budget: tuple, members: list[Run], runs: list[Run], ppo_run
     elif ppo_here:
         group["notes"] += _ppo_notes(ppo_here, protocol, normalising[(env, protocol)])
     for m, e in group["methods"].items():
+        if group["normalised"] and not e["ppo"]:
+            e["curve"] = normalised_curve(learned[m], oracle, random)
         if e["dropped_settings"]:
             group["notes"].append(f"{e['label']}: settings not normalised (missing from a baseline, or oracle = "
                                   f"random): {', '.join(e['dropped_settings'])}.")
     return group
+
+
+def normalised_curve(runs: list[Run], oracle: dict, random: dict) -> list[dict[str, Any]]:
+    """Learning vs budget: after each iteration of the longest run, its env steps, the number of seeds that reached
+    it and, over those seeds, the train-split normalised mean and the test-split normalised IQM (point estimates)."""
+    longest = max(runs, key=lambda r: len(r.records))
+    curve = []
+    for i, record in enumerate(longest.records):
+        cut = [replace(r, records=r.records[: i + 1]) for r in runs if len(r.records) > i]
+        e = _method_entry(cut, oracle, random, reps=1, seed=0)
+        curve.append({"env_steps": int(_num(record.get("env_steps"))), "seeds": len(cut),
+                      "train_norm_mean": None if e["train_norm_mean"] is None else e["train_norm_mean"][0],
+                      "test_iqm": None if e["test_iqm"] is None else e["test_iqm"][0]})
+    return curve
 
 
 def _missing_rows_note(group: Mapping[str, Any], env: str, budget: tuple, members: list[Run], runs: list[Run],

@@ -3,15 +3,13 @@ returns per iteration, paired differences, learning vs budget, the loop's instru
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from domino.experiments.report.runs import BASELINE_METHODS, _config_value, _curves, _last_values, load_runs
-from domino.experiments.report.scores import _method_entry
-from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std, _num
+from domino.experiments.report.runs import BASELINE_METHODS, _config_value, _curves, _last_values
+from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std
 from domino.runs import read_metrics
 
 
@@ -194,23 +192,17 @@ def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
     (mean over seeds, point estimates) after each iteration, columns labelled by the env steps collected."""
     if not group["normalised"]:
         return []
-    oracle, random = group["baselines"]["oracle"], group["baselines"]["random"]
     lines, steps = [], None
     for e in group["methods"].values():
         if e["ppo"]:
             continue
-        runs = load_runs(e["runs"])
-        longest = max(runs, key=lambda r: len(r.records))
-        cells = []
-        for i in range(len(longest.records)):  # each cell over the seeds that reached it (unfinished runs: fewer)
-            cut = [replace(r, records=r.records[: i + 1]) for r in runs if len(r.records) > i]
-            entry = _method_entry(cut, oracle, random, reps=1, seed=0)
-            train = "–" if entry["train_norm_mean"] is None else f"{entry['train_norm_mean'][0]:.2f}"
-            test = "–" if entry["test_iqm"] is None else f"{entry['test_iqm'][0]:.2f}"
-            cells.append(f"{train} / {test}" + (f" ({len(cut)})" if len(cut) < len(runs) else ""))
-        row_steps = [int(_num(r.get("env_steps"))) for r in longest.records]
+        fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+        n = len(e["seeds"])
+        cells = [f"{fmt(c['train_norm_mean'])} / {fmt(c['test_iqm'])}" + (f" ({c['seeds']})" if c["seeds"] < n else "")
+                 for c in e["curve"]]  # each cell over the seeds that reached it (unfinished runs: fewer)
+        row_steps = [c["env_steps"] for c in e["curve"]]
         steps = row_steps if steps is None or len(row_steps) > len(steps) else steps
-        lines.append((e["label"], len(runs), cells))
+        lines.append((e["label"], n, cells))
     if not lines:
         return []
     width = max(len(c) for _, _, c in lines)
