@@ -239,7 +239,7 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
             new_eps, stats = _collect(run, it, collect_envs, collect_len, len(test_settings), bar)
             collect_s = time.perf_counter() - t_it
             t0 = time.perf_counter()  # instruments of the model that planned this data, before it trains on it
-            random_actions = it == 0 and cfg.collect.random_first_iteration
+            random_actions = _acts_randomly(cfg, it)
             diagnostics = {} if random_actions else _fresh_data_instruments(cfg, run.trainer, new_eps, it, collect_len)
             instrument_s = time.perf_counter() - t0
             t0 = time.perf_counter()
@@ -279,6 +279,11 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
     return run.records
 
 
+def _acts_randomly(cfg: C.RunConfig, it: int) -> bool:
+    """Whether iteration ``it`` collects with uniform random actions (iteration 0 unless disabled)."""
+    return it == 0 and cfg.collect.random_first_iteration
+
+
 def _collect(run: _Run, it: int, envs: list, length: int, num_test_settings: int,
              bar: "_Progress") -> tuple[list[Episode], RolloutStats]:
     """Algorithm 1's collection: ``collect.episodes`` train-split episodes (u ~ p_train at every reset) acted by
@@ -286,7 +291,7 @@ def _collect(run: _Run, it: int, envs: list, length: int, num_test_settings: int
     cfg, store = run.cfg, run.store
     bar.phase(it, "collect", cfg.collect.episodes * length)
     stats = RolloutStats()
-    random_actions = it == 0 and cfg.collect.random_first_iteration
+    random_actions = _acts_randomly(cfg, it)
     new_eps: list[Episode] = []
     n_envs = len(envs)
     for first in range(0, cfg.collect.episodes, n_envs):
