@@ -60,6 +60,10 @@ def test_train_then_evaluate_json(tmp_path):
     result = json.loads(res.stdout)
     assert result["iteration"] == 0 and len(result["return_by_setting"]) == 4
     assert all(-16.3 * 10 <= v <= 0 for v in result["return_by_setting"].values())
+    res = run("evaluate", str(out), "--episodes", "1", "--set", "planner.horizon=7")
+    assert res.exit_code == 0 and "1 episode(s) per setting, planner.horizon=7)" in res.stdout, res.output
+    res = run("evaluate", str(out), "--set", "model.lr=0.1")
+    assert res.exit_code == 2 and res.stderr.startswith("error: cannot override model.lr at evaluation"), res.output
     res = run("report", str(tmp_path))
     assert res.exit_code == 0, res.output
     assert "| vanilla | 1 |" in res.stdout and (tmp_path / "results.md").exists()

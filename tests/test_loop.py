@@ -212,3 +212,23 @@ def test_early_termination_episode_lengths_and_env_steps(tmp_path, monkeypatch):
     assert [r["env_steps"] for r in records] == [sum(lengths[:2]), sum(lengths)]
     assert [r["episodes"] for r in records] == [2, 4]
     assert records[0]["collect_return"] == pytest.approx(np.mean([ep.rew.sum() for ep in store.episodes[:2]]))
+
+
+def test_evaluate_with_another_planner_budget(tmp_path):
+    """evaluate_run's overrides re-plan the checkpoint's model: the saved values reproduce the plain evaluation
+    exactly, another horizon changes the returns, and what the checkpoint fixes (model, method) is refused."""
+    run = tmp_path / "run"
+    cfg = smoke("vanilla", iterations=1)
+    train(cfg, run, progress=False, log=lambda m: None)
+    horizon = C.to_dict(cfg)["planner"]["horizon"]
+    plain = evaluate_run(run, "test", episodes=1)
+    same = evaluate_run(run, "test", episodes=1, overrides={"planner.horizon": horizon})
+    assert same["return_by_setting"] == plain["return_by_setting"] and plain["overrides"] == {}
+    longer = evaluate_run(run, "test", episodes=1, overrides={"planner.horizon": horizon + 5, "eval.episode_length": 12})
+    assert longer["overrides"] == {"planner.horizon": horizon + 5, "eval.episode_length": 12}
+    assert set(longer["return_by_setting"]) == set(plain["return_by_setting"])
+    assert longer["return_by_setting"] != plain["return_by_setting"]
+    with pytest.raises(C.ConfigError, match="cannot override model.lr"):
+        evaluate_run(run, overrides={"model.lr": 0.1})
+    with pytest.raises(C.ConfigError, match="planner.horizon"):
+        evaluate_run(run, overrides={"planner.horizon": "long"})

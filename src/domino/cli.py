@@ -141,24 +141,28 @@ def evaluate(
     split: str = typer.Option("test", "--split", help="test (unseen confounders) or train."),
     episodes: int = typer.Option(5, "--episodes", help="Episodes per setting (fresh reset noise each)."),
     seed: int = typer.Option(12345, "--seed", help="Seed of the evaluation episodes' reset noise (and of the planner)."),
+    overrides: Optional[list[str]] = typer.Option(None, "--set", help="Plan with another planner budget, e.g. --set planner.horizon=30 (planner.*, eval.*; repeatable)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """Evaluate a run's last checkpoint: mean return per confounder setting of a split.
 
     Training's test_return is one episode per setting with reset seeds derived from (run seed, iteration);
-    this draws its own episodes (--seed), so the two differ by episode-to-episode variation.
+    this draws its own episodes (--seed), so the two differ by episode-to-episode variation. With --set the
+    trained model plans under another planner budget (is the planner or the model the limit?).
     """
     try:
+        from domino.config import parse_overrides
         from domino.training.loop import evaluate_run
 
-        result = evaluate_run(run_dir, split, episodes, seed=seed)
+        result = evaluate_run(run_dir, split, episodes, seed=seed, overrides=parse_overrides(overrides or []))
     except _user_errors() as exc:
         _fail(exc)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
+    changed = "".join(f", {k}={v}" for k, v in result.get("overrides", {}).items())
     typer.echo(f"{result['method']} on {result['env']} ({result['split']} split, iteration {result['iteration']}, "
-               f"{result['episodes_per_setting']} episode(s) per setting)")
+               f"{result['episodes_per_setting']} episode(s) per setting{changed})")
     for key, value in result["return_by_setting"].items():
         typer.echo(f"  {key:40s} {value:10.2f}")
     error = "n/a (no model)" if result["pred_error"] is None else f"{result['pred_error']:.4g}"

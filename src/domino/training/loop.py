@@ -8,7 +8,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -501,13 +501,21 @@ class _Progress:
             self.progress.stop()
 
 
+EVAL_OVERRIDABLE = ("planner.", "eval.", "torch_threads", "device")  # what a checkpoint leaves open at evaluation
+
+
 def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None = None, seed: int = 12345,
-                 progress: bool = False) -> dict[str, Any]:
-    """Evaluate a run directory's last checkpoint on ``split`` (every setting); a JSON-able summary."""
+                 progress: bool = False, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Evaluate a run directory's last checkpoint on ``split`` (every setting); a JSON-able summary.
+
+    ``overrides``: ``planner.*`` / ``eval.*`` values (``{"planner.horizon": 30}``) to plan with the trained model
+    under another planner budget; the model, method and env are the checkpoint's (ConfigError otherwise)."""
     run_dir = Path(run_dir)
     if ppo.is_ppo_run(run_dir):  # `kind: ppo` in config.yaml: a `domino train-ppo` run
+        if overrides:
+            raise C.ConfigError("--set applies to model-based runs only (a PPO policy has no planner)")
         return ppo.evaluate_ppo_run(run_dir, split, episodes, seed, progress)
-    cfg = load_run_config(run_dir)
+    cfg = _with_overrides(load_run_config(run_dir), overrides or {})
     if split not in ("test", "train"):
         raise RunDirError(f"unknown split {split!r}; valid splits: test, train")
     C.check_device(cfg.device)
@@ -527,7 +535,24 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
     result = evaluate_agent(cfg, trainer, split, n, seed)
     return {
         "run_dir": str(run_dir), "env": cfg.env, "method": cfg.method, "iteration": iteration,
-        "split": split, "episodes_per_setting": n, "mean_return": result.mean_return,
+        "split": split, "episodes_per_setting": n, "overrides": dict(overrides or {}), "mean_return": result.mean_return,
         "return_by_setting": result.by_setting,
         "pred_error": None if trainer is None else trainer.one_step_error(TrajectoryStore(result.episodes)),
     }
+
+
+def _with_overrides(cfg: C.RunConfig, overrides: Mapping[str, Any]) -> C.RunConfig:
+    """``cfg`` with planner/eval values replaced, validated like a fresh config (``C.from_dict``)."""
+    closed = [k for k in overrides if not k.startswith(EVAL_OVERRIDABLE)]
+    if closed:
+        raise C.ConfigError(f"cannot override {', '.join(closed)} at evaluation: the checkpoint fixes the model, "
+                            f"method and env; planner.*, eval.*, torch_threads and device can be set")
+    data = C.to_dict(cfg)
+    for key, value in overrides.items():
+        section, _, name = key.partition(".")
+        if name:
+            data[section] = {**data[section], name: value}
+        else:
+            data[key] = value
+    return C.from_dict(data)
+
