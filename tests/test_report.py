@@ -560,3 +560,33 @@ def test_learning_vs_budget_cells_use_the_seeds_that_reached_them(tmp_path: Path
     (row,) = [line for line in text.splitlines() if line.startswith("| vanilla | 2 |") and " / " in line]
     assert [c.strip() for c in row.strip("|").split("|")][2:] == ["0.00 / 0.00", "0.75 / 0.75", "1.00 / 1.00 (1)"]
     assert "| method | seeds | 100 | 200 | 300 |" in text
+
+
+def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None:
+    """Normalised test scores (both settings alike) vanilla 0.5, 0.5; tmcl 0.7, 0.6; domino 0.4, 0.5 (seeds 0, 1):
+    DOMINO − T-MCL = −0.3, −0.1 (not reproduced), tmcl − vanilla = +0.2, +0.1, domino − vanilla = −0.1, 0."""
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
+    for method, fs in (("vanilla", (0.5, 0.5)), ("tmcl", (0.7, 0.6)), ("domino", (0.4, 0.5))):
+        for seed, f in enumerate(fs):
+            write_run(tmp_path, method, seed, [{S1: -1100.0 + 1000 * f, S2: -1300.0 + 1000 * f}], [-1200.0 + 1000 * f])
+    text = report(tmp_path, tmp_path / "out", reps=50)
+    assert text.index("## The suite") < text.index(f"## {ENV}")
+    (row,) = [line for line in text.splitlines() if line.startswith("| pendulum-m-l | demo |")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert "| env | presets | vanilla | tmcl | domino | DOMINO ≥ T-MCL | contexts ≥ vanilla |" in text
+    assert cells[2] == f"{np.mean([-700.0, -700.0]):.1f} ± 0.0 / 0.50 [0.50, 0.50] (2)"
+    assert cells[4].startswith(f"{np.mean([-700.0 - 100, -700.0]):.1f} ± 50.0 / 0.45 [") and cells[4].endswith("(2)")
+    assert cells[5] == "not reproduced (-0.20 ± 0.10, 0/2 seeds ahead)"
+    assert cells[6] == "no: domino -0.05"
+
+
+def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:
+    """The fixture: domino (seeds 0-2) and tmcl (0, 1) at the demo budget, no vanilla there; one seed of
+    oracle-context (privileged, last column). DOMINO − T-MCL on seeds 0, 1: 0.5 − 1.0 and 0.75 − 0.0."""
+    text = report(root, root / "out", reps=50)
+    (row,) = [line for line in text.splitlines() if line.startswith("| pendulum-m-l | demo |")]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert "| env | presets | tmcl | domino | oracle-context (privileged) | DOMINO ≥ T-MCL |" in text
+    assert cells[5] == f"reproduced ({0.125:+.2f} ± 0.62, 1/2 seeds ahead)" and cells[6] == "not measured"
+    assert cells[4] == "-305.0 / 0.90 (1)"  # test returns -210, -400

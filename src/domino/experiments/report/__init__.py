@@ -40,13 +40,13 @@ from domino.experiments.report.stats import (
     iqm,
     stratified_bootstrap_ci,
 )
-from domino.experiments.report.tables import CONTEXT_BASE, group_tables, returns_table, scores_markdown
+from domino.experiments.report.tables import CONTEXT_BASE, group_tables, returns_table, scores_markdown, suite_markdown
 
 __all__ = [
     "BASELINE_METHODS", "BOOTSTRAP_REPS", "CONTEXT_BASE", "CURVES", "ICEM_ONLY", "NOT_BUDGET", "PRIVILEGED_METHODS",
     "Run", "aggregate_iqm", "aggregate_mean", "baseline_lines", "budget_text", "eval_protocol", "find_runs", "iqm",
     "load_runs", "method_label", "normalised_scores", "planner_budget", "plot_learning_curves", "plot_pred_error",
-    "report", "returns_table", "run_cost", "scores_markdown", "stratified_bootstrap_ci",
+    "report", "returns_table", "run_cost", "scores_markdown", "stratified_bootstrap_ci", "suite_markdown",
 ]
 
 
@@ -59,6 +59,8 @@ def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> s
     out = Path(out or root)
     scores = normalised_scores(root, reps=reps)
     md = [f"# Results under `{root}`\n"]
+    if suite := suite_markdown(scores):
+        md.append(suite)
     for env, groups in scores.items():
         md.append(f"## {env}\n")
         plotted = [g for g in groups if g["methods"]]

@@ -117,6 +117,7 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
     entry: dict[str, Any] = {
         "label": method_label(method),
         "ppo": runs[0].is_ppo,
+        "peer": runs[0].is_peer,
         "privileged": method_label(method).endswith("(privileged)"),
         "seeds": [r.seed for r in runs],
         "runs": [str(r.path) for r in runs],

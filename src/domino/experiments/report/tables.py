@@ -8,7 +8,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from domino.experiments.report.runs import BASELINE_METHODS, _config_value, _curves, _last_values
+from domino.experiments.report.runs import BASELINE_METHODS, PRIVILEGED_METHODS, _config_value, _curves, _last_values
 from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std
 from domino.runs import read_metrics
 
@@ -141,6 +141,19 @@ def _iteration_table(group: Mapping[str, Any]) -> list[str]:
 CONTEXT_BASE = "vanilla"  # the context-free row the paired differences are taken against
 
 
+def _paired(ea: Mapping[str, Any], eb: Mapping[str, Any]) -> tuple[list[float], list[float] | None] | None:
+    """Same-seed differences a − b of the last-iteration test return and normalised test score (None where
+    unnormalised), over the seeds both rows have; None with fewer than 2 such seeds or different iterations."""
+    common = sorted(set(ea["seeds"]) & set(eb["seeds"]))
+    if len(common) < 2 or ea["iteration"] != eb["iteration"]:  # e.g. unfinished runs: not comparable
+        return None
+    ia, ib = ([e["seeds"].index(s) for s in common] for e in (ea, eb))
+    d_ret = [ea["test_returns"][i] - eb["test_returns"][j] for i, j in zip(ia, ib)]
+    d_norm = ([float(np.mean(ea["test_scores"][i]) - np.mean(eb["test_scores"][j])) for i, j in zip(ia, ib)]
+              if ea["test_scores"] is not None and eb["test_scores"] is not None else None)
+    return d_ret, d_norm
+
+
 def _paired_table(group: Mapping[str, Any]) -> list[str]:
     """Same-seed differences of the last-iteration test return (and normalised test score) between model-based
     rows: every other method minus vanilla, and DOMINO minus every other context method; mean ± std over the
@@ -150,17 +163,12 @@ def _paired_table(group: Mapping[str, Any]) -> list[str]:
     pairs += [("domino", b) for b in rows if "domino" in rows and b not in ("domino", CONTEXT_BASE)]
     lines = []
     for a, b in pairs:
-        ea, eb = rows[a], rows[b]
-        common = sorted(set(ea["seeds"]) & set(eb["seeds"]))
-        if len(common) < 2 or ea["iteration"] != eb["iteration"]:  # e.g. unfinished runs: not comparable
+        if (diffs := _paired(rows[a], rows[b])) is None:
             continue
-        ia, ib = ([e["seeds"].index(s) for s in common] for e in (ea, eb))
-        d_ret = [ea["test_returns"][i] - eb["test_returns"][j] for i, j in zip(ia, ib)]
-        d_norm = ([float(np.mean(ea["test_scores"][i]) - np.mean(eb["test_scores"][j])) for i, j in zip(ia, ib)]
-                  if ea["test_scores"] is not None and eb["test_scores"] is not None else None)
+        d_ret, d_norm = diffs
         norm = "–" if d_norm is None else "{:.2f} ± {:.2f}".format(*_mean_std(d_norm))
-        lines.append(f"| {a} − {b} | {len(common)} | {_pm(_mean_std(d_ret))} | {norm} "
-                     f"| {sum(d > 0 for d in d_ret)}/{len(common)} |")
+        lines.append(f"| {a} − {b} | {len(d_ret)} | {_pm(_mean_std(d_ret))} | {norm} "
+                     f"| {sum(d > 0 for d in d_ret)}/{len(d_ret)} |")
     if not lines:
         return []
     return ["\nPaired differences at the last iteration (same seed; mean ± std over the seeds both rows have):\n",
@@ -252,3 +260,69 @@ def group_tables(group: Mapping[str, Any]) -> list[str]:
     learning vs budget, instruments and cost per env step."""
     return [*_iteration_table(group), *_paired_table(group), *_normalised_curve_table(group),
             *_instrument_table(group), *_cost_table(group)]
+
+
+SUITE_ORDER = (CONTEXT_BASE, "cadm", "tmcl", "ria", "mino", "domino")  # the paper's table: baselines, then DOMINO
+CLAIM = ("domino", "tmcl")  # the paper's claim on each env: DOMINO >= T-MCL on unseen confounders
+
+
+def _claim_text(rows: Mapping[str, Mapping[str, Any]], a: str, b: str) -> str:
+    """``a ≥ b`` in paired seeds (the mean same-seed difference of the normalised test score ≥ 0): reproduced or
+    not, with the difference; "not measured" without both rows on 2+ common seeds at the same iteration."""
+    diffs = _paired(rows[a], rows[b]) if a in rows and b in rows else None
+    if diffs is None or diffs[1] is None:
+        return "not measured"
+    d = diffs[1]
+    m, s = _mean_std(d)
+    verdict = "reproduced" if m >= 0 else "not reproduced"
+    return f"{verdict} ({m:+.2f} ± {s:.2f}, {sum(x > 0 for x in d)}/{len(d)} seeds ahead)"
+
+
+def _contexts_text(rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """Every learned context method ≥ vanilla in paired seeds (normalised test score), or the ones that are not."""
+    others = [m for m, e in rows.items() if m != CONTEXT_BASE and not e["privileged"] and not e["peer"]]
+    measured = {m: d[1] for m in others if CONTEXT_BASE in rows
+                and (d := _paired(rows[m], rows[CONTEXT_BASE])) is not None and d[1] is not None}
+    if not measured:
+        return "not measured"
+    below = {m: _mean_std(d)[0] for m, d in measured.items() if _mean_std(d)[0] < 0}
+    unmeasured = "" if len(measured) == len(others) else f"; not measured: {', '.join(sorted(set(others) - set(measured)))}"
+    if not below:
+        return f"yes ({len(measured)} of {len(others)} methods measured{unmeasured})"
+    return "no: " + ", ".join(f"{m} {v:+.2f}" for m, v in below.items()) + unmeasured
+
+
+def _suite_cell(e: Mapping[str, Any]) -> str:
+    """``402.6 ± 36.1 / 0.62 [0.45, 0.85] (2)``; one seed: ``182.5 / 0.14 (1)``."""
+    n, est = len(e["seeds"]), e["test_iqm"]
+    iqm_text = "–" if est is None else f"{est[0]:.2f}" + (f" [{est[1]:.2f}, {est[2]:.2f}]" if n > 1 else "")
+    ret = _pm(e["test_return"]) if n > 1 else f"{e['test_return'][0]:.1f}"
+    return f"{ret} / {iqm_text} ({n})"
+
+
+def suite_markdown(scores: Mapping[str, list[Mapping[str, Any]]]) -> str:
+    """The suite table, shaped like the paper's model-based table: one row per (env, planner budget) with oracle
+    and random rows, one column per model-based method (test return ± std over seeds / test-split normalised IQM
+    [95% CI] (seeds)), and the plain statements: DOMINO ≥ T-MCL and contexts ≥ vanilla in paired seeds."""
+    rows = [(env, g) for env, groups in scores.items() for g in groups
+            if g["normalised"] and any(not e["ppo"] for e in g["methods"].values())]
+    if not rows:
+        return ""
+    entry_of = {m: e for _, g in rows for m, e in g["methods"].items() if not e["ppo"]}
+    methods = sorted(entry_of, key=lambda m: (entry_of[m]["privileged"], entry_of[m]["peer"],
+                                              SUITE_ORDER.index(m) if m in SUITE_ORDER else len(SUITE_ORDER), m))
+    labels = {m: e["label"] for m, e in entry_of.items()}
+    lines = ["## The suite: every env's test split at its planner budget\n",
+             "Per cell: test return (mean ± std over seeds) / test-split normalised IQM [95% CI] (seeds); 0 = random, "
+             "1 = the oracle at the same planner budget. Statements from paired seeds (same-seed differences of the "
+             "normalised test score, last iteration).\n",
+             "| env | presets | " + " | ".join(labels[m] for m in methods) + " | DOMINO ≥ T-MCL | contexts ≥ vanilla |",
+             "|---|---|" + "---:|" * len(methods) + "---|---|"]
+    for env, g in rows:
+        entries = {m: e for m, e in g["methods"].items() if not e["ppo"]}
+        presets = sorted({p for e in entries.values() for p in e["presets"] if p})
+        cells = ["–" if m not in entries else _suite_cell(entries[m]) for m in methods]
+        lines.append(f"| {g['alias']} | {', '.join(presets)} | " + " | ".join(cells)
+                     + f" | {_claim_text(entries, *CLAIM)} | {_contexts_text(entries)} |")
+    return "\n".join(lines) + "\n"
+
