@@ -373,3 +373,13 @@ def test_ppo_benchmark_config_plans_the_readme_ppo_runs():
                                               "encoder_method": t.cfg.encoder_method}
         method = t.run_dir.name.rsplit("-fast-", 1)[0]
         assert t.encoder == (d / f"{method.removeprefix('ppo+')}-fast-s0" if method.startswith("ppo+") else None)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks" / "sweeps").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_committed_sweep_config_plans(path):
+    """Each benchmarks/sweeps/*.yaml loads and every trial validates (typos in a config fail here, not hours in)."""
+    spec = load_sweep_file(path)
+    trials = plan_trials(spec["envs"], spec["methods"], spec["seeds"], spec["preset"], spec["set"], ROOT / spec["out"],
+                         ppo_preset=spec.get("ppo_preset"), ppo_overrides=spec.get("ppo_set"),
+                         encoder_preset=spec.get("encoder_preset"), encoder_seed=spec.get("encoder_seed"))
+    assert len(trials) >= len(spec["envs"]) and all(t.run_dir.is_relative_to(ROOT / spec["out"]) for t in trials)

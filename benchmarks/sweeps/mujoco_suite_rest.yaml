@@ -1,0 +1,17 @@
+# The contexts issue's item 2: the other four MuJoCo envs of the suite (the ones the paper's main table has
+# beside HalfCheetah and Hopper) at preset `mujoco`: vanilla, T-MCL, DOMINO, with their oracle (iCEM on the true
+# dynamics at the same planner budget) and random rows, seed 0 first (--seeds 0-2 when the machine allows).
+# Costs: the wall time of each finished run is in the generated report's cost table (docs/results/mujoco);
+# a HalfCheetah-m-d run at this preset is 35-95 min on one core of the 2-core CPU here (10k env steps), and Ant,
+# SlimHumanoid and the crippled pair have bigger observations (28-45 dims): schedule them one at a time.
+#   domino sweep --config benchmarks/sweeps/mujoco_suite_rest.yaml
+#   domino report results/mujoco --out docs/results/mujoco
+description: Contexts on the rest of the MuJoCo suite, preset mujoco, seed 0 (vanilla, tmcl, domino + oracle, random)
+envs: [ant-m-d, slimhumanoid-m-d, crippledant-m-d, crippledhalfcheetah-m-d]
+methods: [oracle, random, vanilla, tmcl, domino]
+seeds: 0
+preset: mujoco
+set: {}
+out: results/mujoco
+max_concurrent: 2
+max_failures: 1
