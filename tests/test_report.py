@@ -478,6 +478,10 @@ def test_run_cost_splits_the_wall_clock_by_phase(tmp_path: Path) -> None:
     cost = run_cost(read_metrics(run), cfg)
     assert cost["planning"] == pytest.approx(1000 * 7.5 / steps)
     assert cost["env_and_rest"] == pytest.approx(1000 * (12.0 - 7.5) / steps)
+    assert cost["model_update_ms_per_grad_step"] is None  # no grad_steps recorded
+    recs[1]["grad_steps"] = 300  # only the second iteration has the instrument: 6 s / 300 steps
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    assert run_cost(read_metrics(run), cfg)["model_update_ms_per_grad_step"] == pytest.approx(20.0)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -343,7 +343,8 @@ def run_cost(records: list[dict], cfg: Mapping[str, Any]) -> dict[str, float] | 
     runs older than that key: ``plan_ms_per_step`` × the episode length per batch of ``collect.num_envs`` envs,
     an overestimate where episodes terminate early), the rest of collecting (env stepping, the encoder,
     bookkeeping), model update, evaluation, and the wall clock, from a run's metrics records and config dict;
-    None without data or for a PPO run."""
+    also the model update's milliseconds per gradient step (None for runs without ``grad_steps``: what a longer
+    run's update costs, as its gradient steps grow with the data). None without data or for a PPO run."""
     if not records or cfg.get("kind") == "ppo" or "collect" not in cfg or not records[-1].get("env_steps"):
         return None
     steps = float(records[-1]["env_steps"])
@@ -357,7 +358,11 @@ def run_cost(records: list[dict], cfg: Mapping[str, Any]) -> dict[str, float] | 
                    _num(r["plan_ms_per_step"]) / 1000 * length * batches if r.get("plan_ms_per_step") else 0.0
                    for r in records)
     ms = 1000.0 / steps
+    timed = [r for r in records if r.get("grad_steps")]  # runs with the loop's instruments
+    grad_steps = sum(_num(r["grad_steps"]) for r in timed)
+    per_grad_step = 1000 * sum(_num(r.get("train_s")) for r in timed) / grad_steps if grad_steps else None
     return {"planning": planning * ms, "env_and_rest": (collect - planning) * ms,
+            "model_update_ms_per_grad_step": per_grad_step,
             "model_update": sum(_num(r.get("train_s")) for r in records) * ms,
             "evaluation": sum(_num(r.get("eval_s")) for r in records) * ms,
             "wall": _num(records[-1].get("wall_s")) * ms, "wall_min": _num(records[-1].get("wall_s")) / 60}

@@ -184,15 +184,17 @@ def _cost_table(group: Mapping[str, Any]) -> list[str]:
         if not costs:
             continue
         mean = {k: float(np.mean([c[k] for c in costs])) for k in (*keys, "wall_min")}
+        per_step = [c["model_update_ms_per_grad_step"] for c in costs if c["model_update_ms_per_grad_step"] is not None]
         lines.append(f"| {e['label']} | {len(costs)} | " + " | ".join(f"{mean[k]:.1f}" for k in keys)
-                     + f" | {mean['wall_min']:.1f} |")
+                     + f" | {mean['wall_min']:.1f} | " + (f"{np.mean(per_step):.0f}" if per_step else "–") + " |")
     if not lines:
         return []
     return ["\nCost per collected env step (ms, mean over seeds; planning = `plan_s` (older runs: ≈ `plan_ms_per_step` × "
             "episode length per batch of envs); the rest of collecting = env stepping, encoder, bookkeeping; timings depend on the CPU "
             "and on what else runs):\n",
-            "| method | seeds | planning (collect) | env + rest | model update | evaluation | wall | wall per run (min) |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|", *lines]
+            "| method | seeds | planning (collect) | env + rest | model update | evaluation | wall | wall per run (min) "
+            "| model update per gradient step (ms) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|", *lines]
 
 
 def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
