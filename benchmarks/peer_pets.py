@@ -20,7 +20,9 @@ existing RUN_DIR is refused.
 ``--speed``: in one process, one torch thread, the time per env step of mbrl-lib's planner
 (``TrajectoryOptimizerAgent`` + ``CEMOptimizer``, GaussianMLP E x 4 x 200) and of ours
 (``domino.planning.MPCAgent`` as ``domino.training.loop.make_agent`` builds it, vanilla E x 4 x 200, at
-B = 1 and B = 10 envs) at the same planner budget, plus ours at the ``paper-model`` preset's iCEM; fresh
+B = 1 and B = 10 envs) at the same planner budget, and that budget's matmul floor (its MLP forwards as a bare
+batched matmul chain, ``domino.bench.planning.matmul_floor_ms``: no planner may go below it, so a speed-up over
+mbrl-lib is bounded by mbrl-lib's time over the floor), plus ours at the ``paper-model`` preset's iCEM; fresh
 untrained models; after a warm-up the rows take turns for ``--repeats`` rounds (median per row; process CPU
 time beside wall time: the machine may be shared). Prints a table, writes JSON.
 
@@ -530,6 +532,7 @@ def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
 
     import domino.envs  # noqa: F401
     from domino import config as C
+    from domino.bench.planning import matmul_floor_ms
     from domino.envs import env_info
     from domino.training.loop import make_agent, make_trainer
 
@@ -571,6 +574,11 @@ def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
         o, a, n = (torch.as_tensor(x, dtype=torch.float32) for x in _fake_transitions(obs_dim, act_dim, args.seed))
         trainer.world_model.fit_normalizers(o, a, n, n - o)
         trainer.world_model.eval()
+        if label == "mbrl-cem":  # the floor of this budget: its MLP forwards as a bare matmul chain, one env
+            per_member = planner["population"] * planner["particles"] // args.speed_ensemble_size
+            calls = planner["horizon"] * planner["iterations"]
+            rows.append({"planner": label, "impl": "matmul floor", "num_envs": 1, "budget": dict(planner),
+                         "call": lambda wm=trainer.world_model: matmul_floor_ms(wm, per_member, calls, "fp32", 1)})
         for b in SPEED_NUM_ENVS:
             agent = make_agent(cfg, trainer, b, args.seed)
             obs = (obs0[None] + 0.01 * rng.normal(size=(b, obs_dim))).astype(np.float32)
@@ -595,9 +603,12 @@ def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
         r["ms_per_env_step"] = round(statistics.median(r["wall_ms"]) / r["num_envs"], 1)
         r["cpu_ms_per_env_step"] = round(statistics.median(r["cpu_ms"]) / r["num_envs"], 1)
     ref = rows[0]
+    floor = next(r for r in rows if r["impl"] == "matmul floor")
     for r in rows:
         r["speedup_vs_mbrl"] = round(ref["ms_per_env_step"] / r["ms_per_env_step"], 2)
         r["cpu_speedup_vs_mbrl"] = round(ref["cpu_ms_per_env_step"] / r["cpu_ms_per_env_step"], 2)
+        if r["planner"] == floor["planner"]:  # CPU time over the floor's, the same budget
+            r["cpu_x_floor"] = round(r["cpu_ms_per_env_step"] / floor["cpu_ms_per_env_step"], 2)
     return {"env": env_id, "mbrl_version": mbrl_version(), "torch": torch.__version__, "torch_threads": 1,
             "repeats": args.repeats, "seed": args.seed, "budget": budget, "model": model_size, **source_state(),
             "rows": rows}
@@ -628,10 +639,12 @@ def format_speed(result: Mapping[str, Any]) -> str:
     lines = [f"{result['env']}: planner budget CEM {b['population']} x {b['horizon']} x {b['iterations']}, "
              f"{b['elites']} elites, alpha {b['alpha']}, {b['particles']} particles; model "
              f"{m['ensemble_size']} x {m['num_layers']} x {m['hid_size']}; 1 torch thread; median of {result['repeats']}",
-             f"{'planner':12s} {'impl':12s} {'ms/env step':>12s} {'x vs mbrl':>10s} {'CPU ms/step':>12s} {'CPU x':>7s}"]
+             f"{'planner':12s} {'impl':12s} {'ms/env step':>12s} {'x vs mbrl':>10s} {'CPU ms/step':>12s} {'CPU x':>7s} "
+             f"{'CPU / floor':>11s}"]
     for r in result["rows"]:
+        x_floor = f"{r['cpu_x_floor']:11.2f}" if "cpu_x_floor" in r else f"{'':11s}"
         lines.append(f"{r['planner']:12s} {r['impl']:12s} {r['ms_per_env_step']:12.1f} {r['speedup_vs_mbrl']:10.2f} "
-                     f"{r['cpu_ms_per_env_step']:12.1f} {r['cpu_speedup_vs_mbrl']:7.2f}")
+                     f"{r['cpu_ms_per_env_step']:12.1f} {r['cpu_speedup_vs_mbrl']:7.2f} {x_floor}")
     return "\n".join(lines)
 
 

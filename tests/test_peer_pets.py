@@ -214,7 +214,9 @@ def test_speed_tiny(tmp_path):
                       "--repeats", "1", "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     assert [(r["planner"], r["impl"]) for r in result["rows"]] == [
-        ("mbrl-cem", "mbrl-lib"), ("mbrl-cem", "ours B=1"), ("mbrl-cem", "ours B=10"),
+        ("mbrl-cem", "mbrl-lib"), ("mbrl-cem", "matmul floor"), ("mbrl-cem", "ours B=1"), ("mbrl-cem", "ours B=10"),
         ("paper-model", "ours B=1"), ("paper-model", "ours B=10")]
     assert result["budget"] == {"population": 8, "horizon": 2, "iterations": 1, "elites": 2, "alpha": 0.12, "particles": 5}
     assert all(r["ms_per_env_step"] > 0 for r in result["rows"])
+    assert [r.get("cpu_x_floor") is not None for r in result["rows"]] == [True] * 4 + [False] * 2
+    assert result["rows"][1]["cpu_x_floor"] == 1.0

@@ -64,7 +64,7 @@ def flops_per_row(model: Any) -> int:
     return 2 * sum(a * b for a, b in zip(dims[:-1], dims[1:]))
 
 
-def _floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -> tuple[float, float]:
+def matmul_floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -> tuple[float, float]:
     """Best-of-``repeats`` (wall ms, process-CPU ms) of ``calls`` bare matmul-chain forwards over [E, rows, in].
 
     ``rows`` is per member (B · population · P/E); "bf16" runs the chain under bfloat16 autocast.
@@ -183,7 +183,7 @@ def _paper_row(setup: _Setup, cem: CEMConfig, b: int, prec: str, comp: bool, par
         warm_s = _warm_up(agent, obs, cem)
         best = floor = best_cpu = floor_cpu = float("inf")
         for _ in range(repeats):  # alternate floor and plan, so that load drift hits both
-            f_wall, f_cpu = _floor_ms(setup.model, rows // setup.model.ensemble_size, calls, prec, 1)
+            f_wall, f_cpu = matmul_floor_ms(setup.model, rows // setup.model.ensemble_size, calls, prec, 1)
             floor, floor_cpu = min(floor, f_wall), min(floor_cpu, f_cpu)
             c0 = time.process_time()
             agent.act(obs)
@@ -208,7 +208,7 @@ def _fast_row(setup: _Setup, fcfg: CEMConfig, spec: dict[str, Any], b: int, part
     per_it = sequences_per_iteration(fcfg)  # steady state: the step timed below is not the episode's first
     best = best_cpu = floor = float("inf")
     for _ in range(repeats):  # alternate with the floor, as above
-        f_wall = sum(_floor_ms(setup.model, b * n * particles // setup.model.ensemble_size, fcfg.horizon,
+        f_wall = sum(matmul_floor_ms(setup.model, b * n * particles // setup.model.ensemble_size, fcfg.horizon,
                                precision, 1)[0] for n in per_it)
         floor = min(floor, f_wall)
         c0 = time.process_time()
