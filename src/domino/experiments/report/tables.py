@@ -8,7 +8,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from domino.experiments.report.runs import BASELINE_METHODS, PRIVILEGED_METHODS, _config_value, _curves, _last_values
+from domino.experiments.report.runs import BASELINE_METHODS, _config_value, _curves, _last_values
 from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std
 from domino.runs import read_metrics
 
@@ -203,10 +203,10 @@ def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
     if not group["normalised"]:
         return []
     lines, steps = [], None
+    fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     for e in group["methods"].values():
         if e["ppo"]:
             continue
-        fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
         n = len(e["seeds"])
         cells = [f"{fmt(c['train_norm_mean'])} / {fmt(c['test_iqm'])}" + (f" ({c['seeds']})" if c["seeds"] < n else "")
                  for c in e["curve"]]  # each cell over the seeds that reached it (unfinished runs: fewer)
