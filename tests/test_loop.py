@@ -1,7 +1,6 @@
 """The model-based loop end to end on tiny runs: run directory, evaluate, determinism, resume (kills: test_crash_points)."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

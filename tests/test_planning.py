@@ -364,7 +364,7 @@ def test_vanilla_world_model_plans():
 
 
 def test_planning_bench_small():
-    from domino.bench.planning import _agent, _world_model, elite_agreement, flops_per_row, format_table, run
+    from domino.bench.planning import _agent, _world_model, flops_per_row, format_table, run
 
     over = dict(hidden_size=8, num_layers=2, weight_decay=(0.0, 0.0, 0.0), ensemble_size=2)
     res = run(population=6, horizon=3, iterations=2, particles=4, num_envs=(1, 2), compile_modes=(False,),

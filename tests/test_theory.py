@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner

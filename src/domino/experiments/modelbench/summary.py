@@ -116,10 +116,10 @@ def _intro(payload: dict[str, Any]) -> list[str]:
         f"Zero-change predictor (s' = s), one-step MSE: test {_fmt(zc['test'], 4)}, train settings "
         f"{_fmt(zc['train'], 4) if zc['train'] is not None else '–'}; k-step test "
         + ", ".join(f"{k}: {_fmt(zc['kstep_test'][str(k)], 4)}" for k in ks) + ". Errors are MSE in raw observation space "
-        f"(mean over dims); test numbers are the mean over the test settings (× zero-change: the mean of the "
-        f"per-setting ratios); ± = std over seeds. k-step: open loop from every 10th step t ≥ H_past, each member "
-        f"propagating its own mean with the real actions, context and head fixed from the history before t; "
-        f"the members' average is scored.",
+        "(mean over dims); test numbers are the mean over the test settings (× zero-change: the mean of the "
+        "per-setting ratios); ± = std over seeds. k-step: open loop from every 10th step t ≥ H_past, each member "
+        "propagating its own mean with the real actions, context and head fixed from the history before t; "
+        "the members' average is scored.",
         "",
         "| method | one-step test | × zero-change | × oracle-context | " + " | ".join(f"{k}-step test" for k in ks)
         + " | NLL test | one-step train settings (× zero-change) | probe R² best c_i / whole (mean over confounders) | centroid acc | ‖∇nce‖/‖∇pred‖ |",
