@@ -4,7 +4,7 @@ version: 0.2.0
 env: domino/HalfCheetah-m-d-v0
 method: pets-mbrl
 seed: 0
-iterations: 1
+iterations: 5
 torch_threads: 1
 collect:
   episodes: 10
