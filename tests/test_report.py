@@ -579,8 +579,8 @@ def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None
     (row,) = [line for line in text.splitlines() if line.startswith("| pendulum-m-l | demo |")]
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert "| env | presets | vanilla | tmcl | domino | DOMINO ≥ T-MCL | contexts ≥ vanilla |" in text
-    assert cells[2] == f"{np.mean([-700.0, -700.0]):.1f} ± 0.0 / 0.50 [0.50, 0.50] (2)"
-    assert cells[4].startswith(f"{np.mean([-700.0 - 100, -700.0]):.1f} ± 50.0 / 0.45 [") and cells[4].endswith("(2)")
+    assert cells[2] == f"{np.mean([-700.0, -700.0]):.1f} ± 0.0 / 0.50 [0.50, 0.50] (2, 100)"  # iteration 0: 100 steps
+    assert cells[4].startswith(f"{np.mean([-700.0 - 100, -700.0]):.1f} ± 50.0 / 0.45 [") and cells[4].endswith("(2, 100)")
     assert cells[5] == "not reproduced (-0.20 ± 0.10, 0/2 seeds ahead)"
     assert cells[6] == "no: domino -0.05"
 
@@ -593,4 +593,4 @@ def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert "| env | presets | tmcl | domino | oracle-context (privileged) | DOMINO ≥ T-MCL |" in text
     assert cells[5] == f"reproduced ({0.125:+.2f} ± 0.62, 1/2 seeds ahead)" and cells[6] == "not measured"
-    assert cells[4] == "-305.0 / 0.90 (1)"  # test returns -210, -400
+    assert cells[4] == "-305.0 / 0.90 (1, 200)"  # test returns -210, -400; iteration 1: 200 env steps

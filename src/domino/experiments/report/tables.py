@@ -295,11 +295,13 @@ def _contexts_text(rows: Mapping[str, Mapping[str, Any]]) -> str:
 
 
 def _suite_cell(e: Mapping[str, Any]) -> str:
-    """``402.6 ± 36.1 / 0.62 [0.45, 0.85] (2)``; one seed: ``182.5 / 0.14 (1)``."""
+    """``402.6 ± 36.1 / 0.62 [0.45, 0.85] (2, 10k)``; one seed: ``182.5 / 0.14 (1, 20k)``: seeds and the env steps
+    of the iteration scored (the last one every seed reached)."""
     n, est = len(e["seeds"]), e["test_iqm"]
     iqm_text = "–" if est is None else f"{est[0]:.2f}" + (f" [{est[1]:.2f}, {est[2]:.2f}]" if n > 1 else "")
     ret = _pm(e["test_return"]) if n > 1 else f"{e['test_return'][0]:.1f}"
-    return f"{ret} / {iqm_text} ({n})"
+    steps = e["curve"][min(e["iteration"], len(e["curve"]) - 1)]["env_steps"]
+    return f"{ret} / {iqm_text} ({n}, {f'{steps / 1000:g}k' if steps >= 1000 else steps})"
 
 
 def suite_markdown(scores: Mapping[str, list[Mapping[str, Any]]]) -> str:
@@ -315,7 +317,8 @@ def suite_markdown(scores: Mapping[str, list[Mapping[str, Any]]]) -> str:
                                               SUITE_ORDER.index(m) if m in SUITE_ORDER else len(SUITE_ORDER), m))
     labels = {m: e["label"] for m, e in entry_of.items()}
     lines = ["## The suite: every env's test split at its planner budget\n",
-             "Per cell: test return (mean ± std over seeds) / test-split normalised IQM [95% CI] (seeds); 0 = random, "
+             "Per cell: test return (mean ± std over seeds) / test-split normalised IQM [95% CI] (seeds, env steps of the "
+             "iteration scored: the last every seed reached); 0 = random, "
              "1 = the oracle at the same planner budget. Statements from paired seeds (same-seed differences of the "
              "normalised test score, last iteration).\n",
              "| env | presets | " + " | ".join(labels[m] for m in methods) + " | DOMINO ≥ T-MCL | contexts ≥ vanilla |",
