@@ -19,7 +19,7 @@ existing RUN_DIR is refused.
 
 ``--speed``: in one process, one torch thread, the time per env step of mbrl-lib's planner
 (``TrajectoryOptimizerAgent`` + ``CEMOptimizer``, GaussianMLP E x 4 x 200) and of ours
-(``domino.planning.MPCAgent`` as ``domino.training.loop.make_agent`` builds it, vanilla E x 4 x 200, at
+(``domino.planning.MPCAgent`` as ``domino.training.build.make_agent`` builds it, vanilla E x 4 x 200, at
 B = 1 and B = 10 envs) at the same planner budget, and that budget's matmul floor (its MLP forwards as a bare
 batched matmul chain, ``domino.bench.planning.matmul_floor_ms``: no planner may go below it, so a speed-up over
 mbrl-lib is bounded by mbrl-lib's time over the floor), plus ours at the ``paper-model`` preset's iCEM; fresh
@@ -534,7 +534,7 @@ def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
     from domino import config as C
     from domino.bench.planning import matmul_floor_ms
     from domino.envs import env_info
-    from domino.training.loop import make_agent, make_trainer
+    from domino.training.build import make_agent, make_trainer
 
     torch.set_num_threads(1)
     env_id = env_info(args.env).id
@@ -564,7 +564,7 @@ def speed(args: argparse.Namespace, log=print) -> dict[str, Any]:
     rows.append({"planner": "mbrl-cem", "impl": "mbrl-lib", "num_envs": 1, "budget": dict(budget),
                  "call": lambda: theirs.act(obs0)})
 
-    # -- ours: MPCAgent as loop.make_agent builds it (vanilla E x 4 x 200, as preset paper-model), B = 1 and 10
+    # -- ours: MPCAgent as build.make_agent builds it (vanilla E x 4 x 200, as preset paper-model), B = 1 and 10
     def ours(planner: dict, label: str) -> None:
         overrides = {f"planner.{k}": v for k, v in planner.items()}
         overrides.update({"model.ensemble_size": args.speed_ensemble_size, "model.num_layers": args.num_layers,

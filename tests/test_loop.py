@@ -41,7 +41,8 @@ def test_tiny_run_of_every_method_makes_a_valid_run_dir(tmp_path, method):
     assert lines[-1]["env_steps"] == 2 * 2 * 15 and len(TrajectoryStore.load(run / "buffer")) == 4
     # the last line's evaluation, replayed from the checkpoint: the same test returns and the one-step error of
     # the trained model on exactly those test-split episodes
-    from domino.training.loop import evaluate_protocol, make_trainer
+    from domino.training.build import make_trainer
+    from domino.training.loop import evaluate_protocol
     from domino.training.rollout import evaluation_settings
 
     trainer = make_trainer(cfg)
@@ -117,7 +118,7 @@ def test_oracle_context_run_gets_the_envs_confounders(tmp_path, monkeypatch):
 
 
 def test_oracle_context_width_is_the_envs_number_of_confounders():
-    from domino.training.loop import make_trainer
+    from domino.training.build import make_trainer
 
     for env, k in (("pendulum-m-l", 2), ("crippledant-m-d", 3)):
         tr = make_trainer(smoke("oracle-context", env=env))

@@ -1,7 +1,7 @@
 """`domino visualize RUN_DIR`: what the learned contexts encode (appendix F.1 / F.2) and a disentanglement score.
 
 Data. The run's last checkpoint encodes the windows of fresh episodes (every window with a full history,
-t ≥ ``model.history``), collected by the run's agent (CEM-MPC on the trained model, ``loop.make_agent``; the
+t ≥ ``model.history``), collected by the run's agent (CEM-MPC on the trained model, ``build.make_agent``; the
 default) or by uniform random actions (``policy="random"``, faster), ``episode_length`` steps each (default
 100, not the run's 200: the context needs only ``model.history`` = 10 transitions, and MPC is the cost):
 

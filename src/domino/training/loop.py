@@ -19,7 +19,7 @@ from domino.envs import env_info
 from domino.envs.confounders import draw
 from domino.envs.registry import env_class
 from domino.training import instruments, ppo
-from domino.training.build import make_agent, make_trainer  # noqa: F401  (make_trainer: loop.make_trainer callers)
+from domino.training.build import make_agent, make_trainer
 from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout, setting_key
 from domino.utils import append_jsonl, atomic_torch_save, seed_everything
 
