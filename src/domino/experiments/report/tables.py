@@ -287,7 +287,8 @@ def _contexts_text(rows: Mapping[str, Mapping[str, Any]]) -> str:
                 and (d := _paired(rows[m], rows[CONTEXT_BASE])) is not None and d[1] is not None}
     if not measured:
         return "not measured"
-    below = {m: _mean_std(d)[0] for m, d in measured.items() if _mean_std(d)[0] < 0}
+    means = {m: _mean_std(d)[0] for m, d in measured.items()}
+    below = {m: v for m, v in means.items() if v < 0}
     unmeasured = "" if len(measured) == len(others) else f"; not measured: {', '.join(sorted(set(others) - set(measured)))}"
     if not below:
         return f"yes ({len(measured)} of {len(others)} methods measured{unmeasured})"
