@@ -196,3 +196,15 @@ def test_preset_names_are_case_insensitive_with_a_did_you_mean():
     assert build_ppo_config("pendulum-m-l", "SMOKE", 0).preset == "smoke"
     with pytest.raises(C.ConfigError, match="unknown PPO preset 'nope'"):
         build_ppo_config("pendulum-m-l", "nope", 0)
+
+
+def test_preset_of_names_the_preset_a_variant_equals():
+    """paper-model + full epochs is `mujoco` field for field; its own preset comes first; a real change is none."""
+    full = C.build_config("hopper-m-d", "vanilla", "paper-model", 2, {"model.max_batches_per_epoch": 0})
+    assert C.preset_of(full) == "mujoco" and C.same_run(full, C.build_config("hopper-m-d", "vanilla", "mujoco", 2))
+    assert not C.same_run(full, C.build_config("hopper-m-d", "vanilla", "mujoco", 1))  # the seed is part of the run
+    assert C.preset_of(C.build_config("hopper-m-d", "vanilla", "paper-model", 0)) == "paper-model"
+    assert C.preset_of(C.build_config("hopper-m-d", "vanilla", "paper-model", 0, {"planner.horizon": 31})) is None
+    # a reference agent has no model: at `mujoco` it is the same run as at `paper-model`, its preset first
+    oracle = C.build_config("hopper-m-d", "oracle", "mujoco", 0)
+    assert C.same_run(oracle, C.build_config("hopper-m-d", "oracle", "paper-model", 0)) and C.preset_of(oracle) == "mujoco"

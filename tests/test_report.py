@@ -594,3 +594,17 @@ def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:
     assert "| env | presets | tmcl | domino | oracle-context (privileged) | DOMINO ≥ T-MCL |" in text
     assert cells[5] == f"reproduced ({0.125:+.2f} ± 0.62, 1/2 seeds ahead)" and cells[6] == "not measured"
     assert cells[4] == "-305.0 / 0.90 (1, 200)"  # test returns -210, -400; iteration 1: 200 env steps
+
+
+def test_a_variant_equal_to_a_presets_plain_run_is_that_methods_row(tmp_path: Path) -> None:
+    """A sweep variant (variant.yaml) whose config is a preset's plain run field for field reports under its method
+    and that preset (it pairs with the other methods there); a variant that changes something keeps its own row."""
+    run = {S1: -600.0, S2: -800.0}
+    same = write_run(tmp_path, "vanilla", 0, [run], [-700.0], overrides={"model.max_batches_per_epoch": 0},
+                     preset="paper-model", name="vanilla-full-paper-model-s0")
+    other = write_run(tmp_path, "vanilla", 0, [run], [-700.0], overrides={"model.lr": 0.5}, preset="paper-model",
+                      name="vanilla-lr-paper-model-s0")
+    for run_dir, name in ((same, "vanilla-full"), (other, "vanilla-lr")):
+        (run_dir / "variant.yaml").write_text(yaml.safe_dump({"name": name, "method": "vanilla", "set": {}}))
+    rows = {r.path.name: (r.method, r.preset) for r in load_runs(tmp_path)}
+    assert rows == {same.name: ("vanilla", "mujoco"), other.name: ("vanilla-lr", "paper-model")}

@@ -375,6 +375,28 @@ def test_ppo_benchmark_config_plans_the_readme_ppo_runs():
         assert t.encoder == (d / f"{method.removeprefix('ppo+')}-fast-s0" if method.startswith("ppo+") else None)
 
 
+def test_a_run_made_under_another_name_is_the_trial(tmp_path):
+    """A finished variant run equal to a preset's plain run (paper-model + full epochs = `mujoco`) is that trial:
+    planned to its directory and complete, so the sweep does not train it again; any other change is not."""
+    from domino import config as C
+    from domino.runs import write_config
+
+    same = tmp_path / "hopper-m-d" / "vanilla-full-paper-model-s1"
+    other = tmp_path / "hopper-m-d" / "vanilla-h30-paper-model-s1"
+    for run_dir, extra in ((same, {}), (other, {"planner.horizon": 30})):
+        run_dir.mkdir(parents=True)
+        cfg = C.build_config("hopper-m-d", "vanilla", "paper-model", 1, {"model.max_batches_per_epoch": 0, **extra})
+        write_config(run_dir, C.to_dict(cfg))
+        (run_dir / "metrics.jsonl").write_text("".join('{"iteration": %d}\n' % i for i in range(cfg.iterations)))
+    trials = {t.name: t for t in plan_trials("hopper-m-d", "vanilla", "0-1", "mujoco", {}, tmp_path)}
+    assert trials["hopper-m-d/vanilla-mujoco-s1"].run_dir == same and is_complete(trials["hopper-m-d/vanilla-mujoco-s1"])
+    assert trials["hopper-m-d/vanilla-mujoco-s0"].run_dir == tmp_path / "hopper-m-d" / "vanilla-mujoco-s0"
+    assert not is_complete(trials["hopper-m-d/vanilla-mujoco-s0"])
+    assert plan_trials("hopper-m-d", "vanilla", 1, "mujoco", {"planner.horizon": 30}, tmp_path)[0].run_dir == other
+    h25 = plan_trials("hopper-m-d", "vanilla", 1, "mujoco", {"planner.horizon": 25}, tmp_path)[0]
+    assert h25.run_dir == tmp_path / "hopper-m-d" / "vanilla-mujoco-s1" and not is_complete(h25)
+
+
 @pytest.mark.parametrize("path", sorted((ROOT / "benchmarks" / "sweeps").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_committed_sweep_config_plans(path):
     """Each benchmarks/sweeps/*.yaml loads and every trial validates (typos in a config fail here, not hours in)."""

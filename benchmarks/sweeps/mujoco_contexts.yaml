@@ -1,10 +1,11 @@
 # The contexts ranked where the paper tests them: every method at preset `mujoco` (paper-model with full
 # epochs, the MuJoCo preset chosen by the learning-vs-budget table, docs/results/learning-mujoco.md) on
-# HalfCheetah-m-d and Hopper-m-d, 3 seeds. The oracle and random rows at this planner budget and evaluation
-# protocol are the budget table's (results/mujoco/<env>/{oracle,random}-paper-model-s0: `domino report` groups
-# rows by planner budget, and `mujoco` plans exactly as `paper-model`), so they are not rerun here.
-# A learned run is 35-60 min on one core of this 2-core CPU (HalfCheetah, 10k env steps): 42 trials do not fit
-# one session; rerunning the sweep skips the finished ones (their config.yaml + metrics.jsonl committed
+# HalfCheetah-m-d and Hopper-m-d, 3 seeds. A trial whose run was made under another name with the same config
+# is that run (domino.config.same_run): the budget table's Hopper-m-d `vanilla-full` runs (paper-model + full
+# epochs = `mujoco`) and its seed-0 oracle and random rows (no model: the same agent at `paper-model`) count as
+# finished here; the report shows those variant runs as `vanilla` at `mujoco`.
+# A learned run (10k env steps) is 45-67 min on Hopper-m-d, about 95 min on HalfCheetah-m-d, on one shared core of
+# this 2-core CPU: 42 trials do not fit one session; rerunning the sweep skips the finished ones (their config.yaml + metrics.jsonl committed
 # under results/mujoco) and resumes unfinished ones from their checkpoints when the machine still has them.
 #   domino sweep --config benchmarks/sweeps/mujoco_contexts.yaml
 #   domino report results/mujoco --out docs/results/mujoco

@@ -488,6 +488,25 @@ def from_dict(data: Mapping[str, Any]) -> RunConfig:
     return _assemble(scalars, sections)
 
 
+def same_run(a: RunConfig, b: RunConfig) -> bool:
+    """Whether two run configs are the same experiment bar the preset's name (every value equal)."""
+    return dataclasses.replace(a, preset="") == dataclasses.replace(b, preset="")
+
+
+def preset_of(cfg: RunConfig) -> str | None:
+    """The preset at which a plain run (no ``--set``) of ``cfg``'s env, method and seed is ``cfg``: its own preset
+    if that holds, else the first in name order, None if none does. A sweep variant that a later preset names
+    (``paper-model`` + ``model.max_batches_per_epoch=0`` is ``mujoco``) is that preset's plain run."""
+    for name in sorted(list_presets(), key=lambda n: n != cfg.preset):
+        try:
+            plain = build_config(cfg.env, cfg.method, name, cfg.seed)
+        except ConfigError:  # e.g. a preset that this method or env does not admit
+            continue
+        if same_run(plain, cfg):
+            return name
+    return None
+
+
 def preset_table(env: str = "domino/HalfCheetah-m-d-v0", method: str = "domino") -> str:
     """Markdown: every config value (rows) under every preset (columns), for the README."""
     presets = ["paper", "reference-code", "fast", "demo", "smoke"]

@@ -92,7 +92,9 @@ def _fmt_value(v: Any) -> str:
 
 
 def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
-    """Run directories (with at least one metrics line) under a folder (any depth), or the given run directories."""
+    """Run directories (with at least one metrics line) under a folder (any depth), or the given run directories.
+    A sweep variant's run is a row named after the variant, unless its config is a preset's plain run of its
+    method (``C.preset_of``): then it is that method's row at that preset."""
     if isinstance(source, (str, Path)):
         dirs = [p.parent for p in sorted(Path(source).rglob("config.yaml"))]
     else:
@@ -103,12 +105,23 @@ def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
         if not records or not (run / "config.yaml").exists():
             continue
         cfg = yaml.safe_load((run / "config.yaml").read_text())
-        method = cfg["method"]
-        if (run / "variant.yaml").exists():  # a sweep config's variant (sweep.Variant): a row of its own
-            method = str((yaml.safe_load((run / "variant.yaml").read_text()) or {}).get("name") or method)
-        runs.append(Run(run, cfg["env"], method, str(cfg.get("preset", "")), int(cfg.get("seed", 0)),
-                        planner_budget(cfg), records, cfg))
+        method, preset = cfg["method"], str(cfg.get("preset", ""))
+        if (run / "variant.yaml").exists():  # a sweep config's variant (sweep.Variant): a row of its own ...
+            same = _plain_preset(cfg)
+            if same is None:
+                method = str((yaml.safe_load((run / "variant.yaml").read_text()) or {}).get("name") or method)
+            else:  # ... unless it is a preset's plain run of its method (a preset that names it came later)
+                preset = same
+        runs.append(Run(run, cfg["env"], method, preset, int(cfg.get("seed", 0)), planner_budget(cfg), records, cfg))
     return sorted(runs, key=lambda r: (r.env, r.method, r.seed, str(r.path)))
+
+
+def _plain_preset(cfg: Mapping[str, Any]) -> str | None:
+    """``C.preset_of`` for a config.yaml mapping (None where this install cannot read it)."""
+    try:
+        return C.preset_of(C.from_dict(cfg))
+    except Exception:  # noqa: BLE001 - an unknown env or an older key: keep the variant's own row
+        return None
 
 
 def find_runs(root: Path) -> dict[tuple[str, str], list[Path]]:

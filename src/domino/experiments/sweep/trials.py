@@ -106,8 +106,12 @@ def plan_trials(envs: Iterable[str] | str, methods: Iterable[str] | str, seeds: 
                 if cfg.method == "oracle":
                     if not has_true_dynamics(cfg.env):
                         raise NoTrueDynamicsError(f"{cfg.env} has no true-dynamics model for the oracle agent")
-                trial = Trial(name, cfg, out / name, variant)
-                _check_run_dir(trial)
+                same = None  # the same run made under another name (equal configs: nothing to check)
+                if variant is None and not (out / name / CONFIG).exists():
+                    same = _same_run_dir(cfg, out / alias)
+                trial = Trial(name, cfg, same or out / name, variant)
+                if same is None:
+                    _check_run_dir(trial)
                 trials.append(trial)
     return trials
 
@@ -141,6 +145,18 @@ def resolve_ppo(trial: Trial):
     validate_ppo(full)
     _check_ppo_run_dir(trial, full)
     return full
+
+
+def _same_run_dir(cfg: Any, alias_dir: Path) -> Path | None:
+    """A run directory under ``alias_dir`` made with exactly ``cfg`` bar the preset's name (a sweep variant that a
+    later preset names, a reference agent at another preset with the same planner), or None: the sweep's trial."""
+    for run_dir in sorted(alias_dir.glob(f"*-s{cfg.seed}")) if alias_dir.is_dir() else ():
+        try:
+            if C.same_run(load_run_config(run_dir), cfg):
+                return run_dir
+        except (RunDirError, C.ConfigError):  # not a model-based run directory, or one this install cannot read
+            continue
+    return None
 
 
 def _differing(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
