@@ -608,3 +608,19 @@ def test_a_variant_equal_to_a_presets_plain_run_is_that_methods_row(tmp_path: Pa
         (run_dir / "variant.yaml").write_text(yaml.safe_dump({"name": name, "method": "vanilla", "set": {}}))
     rows = {r.path.name: (r.method, r.preset) for r in load_runs(tmp_path)}
     assert rows == {same.name: ("vanilla", "mujoco"), other.name: ("vanilla-lr", "paper-model")}
+
+
+def test_context_table_reads_what_domino_visualize_wrote(root: Path) -> None:
+    """Runs with visualize/visualize.json get a row: the mean DCI scores and whole-context probe R² over them."""
+    def write(run: str, d: float, c: float, r2: list[float]) -> None:
+        out = root / "pendulum-m-l" / run / "visualize"
+        out.mkdir()
+        (out / "visualize.json").write_text(json.dumps({
+            "iteration": 1, "policy": "random", "score": {"disentanglement": d, "completeness": c},
+            "probe": {"confounders": ["mass", "length"], "r2": [[0.9, 0.0], [0.1, 0.8], r2]}}))
+    write("domino-demo-s0", 0.5, 0.7, [0.9, 0.6])
+    write("domino-demo-s1", 0.3, 0.5, [0.7, 0.2])
+    text = report(root, root / "out")
+    assert "| domino | 2 | 1 | random | 0.40 | 0.60 | 0.80 | 0.40 |" in text
+    assert "| method | runs | iteration | policy | disentanglement | completeness | R² mass | R² length |" in text
+    assert "| tmcl | " not in text.split("What the contexts encode")[1].split("\n\n")[1]

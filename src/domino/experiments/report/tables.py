@@ -1,8 +1,10 @@
 """The markdown tables of ``domino report``: the normalised-score summary and per-setting table of a group,
-returns per iteration, paired differences, learning vs budget, the loop's instruments and the cost per step."""
+returns per iteration, paired differences, learning vs budget, the loop's instruments, what the contexts encode
+(``domino visualize``) and the cost per step."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -257,11 +259,48 @@ def _instrument_table(group: Mapping[str, Any]) -> list[str]:
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines]
 
 
+VISUALIZE_JSON = Path("visualize") / "visualize.json"  # `domino visualize RUN`'s default output, inside the run
+
+
+def _visualized(run_dir: Path) -> dict[str, Any] | None:
+    """``domino visualize``'s numbers for a run directory (its default ``--out``), or None."""
+    try:
+        return json.loads((run_dir / VISUALIZE_JSON).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _context_table(group: Mapping[str, Any]) -> list[str]:
+    """Per row with ``domino visualize`` output in its runs: what the contexts encode (mean over those runs): the
+    DCI disentanglement and completeness of the contexts c_i, and the whole context's probe R² per confounder."""
+    lines, confounders = [], None
+    for e in group["methods"].values():
+        found = [v for v in map(_visualized, map(Path, e["runs"])) if v is not None]
+        if not found:
+            continue
+        confounders = confounders or found[0]["probe"]["confounders"]
+        whole = [dict(zip(v["probe"]["confounders"], v["probe"]["r2"][-1])) for v in found]
+        r2 = [np.mean([w[c] for w in whole if w.get(c) is not None] or [np.nan]) for c in confounders]
+        score = lambda key: np.mean([v["score"][key] for v in found])  # noqa: E731
+        iterations = sorted({v["iteration"] for v in found})
+        lines.append(f"| {e['label']} | {len(found)} | {', '.join(map(str, iterations))} | {found[0]['policy']} | "
+                     f"{score('disentanglement'):.2f} | {score('completeness'):.2f} | "
+                     + " | ".join(f"{x:.2f}" for x in r2) + " |")
+    if not lines:
+        return []
+    return ["\nWhat the contexts encode (`domino visualize RUN`, mean over the runs that have it): DCI "
+            "disentanglement and completeness of the contexts c_i from their probe R² (Eastwood & Williams 2018), "
+            "and the whole context's probe R² per confounder (ridge on held-out episodes; 1 = decoded exactly):\n",
+            f"| method | runs | iteration | policy | disentanglement | completeness | "
+            + " | ".join(f"R² {c}" for c in confounders) + " |",
+            "|---|---:|---|---|---:|---:|" + "---:|" * len(confounders), *lines]
+
+
 def group_tables(group: Mapping[str, Any]) -> list[str]:
     """The tables of a group with methods after its summary: test return per iteration, paired differences,
-    learning vs budget, instruments and cost per env step."""
+    learning vs budget, instruments, what the contexts encode and cost per env step."""
     return [*_iteration_table(group), *_paired_table(group), *_normalised_curve_table(group),
-            *_instrument_table(group), *_cost_table(group)]
+            *_instrument_table(group), *_context_table(group), *_cost_table(group)]
 
 
 SUITE_ORDER = (CONTEXT_BASE, "cadm", "tmcl", "ria", "mino", "domino")  # the paper's table: baselines, then DOMINO
