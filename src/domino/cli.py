@@ -189,6 +189,29 @@ def report(
 
 
 @app.command()
+def collect(
+    source: Path = typer.Argument(..., help="A folder of run directories (any depth), e.g. a worktree's results/mujoco."),
+    dest: Path = typer.Argument(..., help="The committed results tree they go to, at the same relative paths."),
+    unfinished_: Optional[str] = typer.Option(None, "--unfinished", help="Where unfinished runs go (default: skipped); a finished run's copy there is removed."),
+) -> None:
+    """Copy the small outputs of run directories (config.yaml, metrics.jsonl, variant.yaml, visualize's json/md; no
+    buffer, no checkpoint) into a results tree to commit: `domino report` and `domino sweep` read them there."""
+    try:
+        from domino.experiments.collect import collect as collect_runs
+
+        if not source.is_dir():
+            raise FileNotFoundError(f"source {str(source)!r} is not a directory of run directories")
+        kept = collect_runs(source, _out_dir(str(dest), "DEST"),
+                            _out_dir(unfinished_, "--unfinished") if unfinished_ is not None else None)
+    except _user_errors() as exc:
+        _fail(exc)
+    for k in kept:
+        typer.echo(f"{'finished' if k.finished else 'unfinished'} ({k.done} of {k.total} iterations): {k.target}")
+    if not kept:
+        typer.echo(f"no run directories to collect under {source}")
+
+
+@app.command()
 def demo(
     out_: str = typer.Option("runs/demo", "--out", help="Where the demo's run directories go."),
     env: str = typer.Option("pendulum-m-l", "--env", help="Env of the demo."),
