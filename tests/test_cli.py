@@ -57,11 +57,13 @@ def test_train_then_evaluate_json(tmp_path):
     assert res.exit_code == 0, res.output
     res = run("evaluate", str(out), "--episodes", "1", "--json")
     assert res.exit_code == 0, res.output
-    result = json.loads(res.stdout)
+    result = json.loads(res.stdout)  # strict JSON: a NaN instrument (no context) is null
     assert result["iteration"] == 0 and len(result["return_by_setting"]) == 4
+    assert result["instruments"]["plan_starts"] == 4 and result["instruments"]["context_within_share"] is None
     assert all(-16.3 * 10 <= v <= 0 for v in result["return_by_setting"].values())
     res = run("evaluate", str(out), "--episodes", "1", "--set", "planner.horizon=7")
     assert res.exit_code == 0 and "1 episode(s) per setting, planner.horizon=7)" in res.stdout, res.output
+    assert "  plans: imagined " in res.stdout and "context within" not in res.stdout  # vanilla: no context
     res = run("evaluate", str(out), "--set", "model.lr=0.1")
     assert res.exit_code == 2 and res.stderr.startswith("error: cannot override model.lr at evaluation"), res.output
     res = run("report", str(tmp_path))

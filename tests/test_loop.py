@@ -53,6 +53,17 @@ def test_tiny_run_of_every_method_makes_a_valid_run_dir(tmp_path, method):
     assert any(run.joinpath("tb").iterdir())
     result = evaluate_run(run, "test", episodes=1)
     assert result["iteration"] == 1 and set(result["return_by_setting"]) == set(lines[-1]["test_return_by_setting"])
+    # its instruments on longer episodes (full histories): the heads planned with, how much the context moves
+    ins = evaluate_run(run, "test", episodes=2, overrides={"eval.episode_length": 45})["instruments"]
+    assert ins["plan_starts"] == 8 * 5  # 4 settings x 2 episodes, starts 0, 10, ..., 40 (t + H <= 45, H = 5)
+    assert ins["head_share"] is None or sum(ins["head_share"]) == pytest.approx(1.0, abs=1e-3)
+    within = ins["context_within_share"]
+    if method == "vanilla":
+        assert np.isnan(within)
+    elif method == "oracle-context":  # the true confounders: fixed within an episode, different across settings
+        assert within == pytest.approx(0.0, abs=1e-9)
+    else:
+        assert 0.0 < within <= 1.0 + 1e-9
 
 
 def test_same_seed_same_metrics(tmp_path):

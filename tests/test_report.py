@@ -530,11 +530,13 @@ def test_instrument_table_shows_the_last_iteration_means(tmp_path: Path) -> None
         rec.update(plan_imagined_return=imagined, plan_real_return=real, test_plan_imagined_return=imagined / 2,
                    test_plan_real_return=real / 2, kstep_mse_reward_dims={"1": k1, "15": 10 * k1}, fresh_nll=-1.5,
                    grad_steps=400, epochs_run=50)
+        if run is run_a:  # a newer run: the context's drift and the head switches on the test episodes
+            rec.update(test_context_within_share=0.25, test_head_switch_rate=0.5)
         (run / "metrics.jsonl").write_text(json.dumps(rec) + "\n")
     text = report(tmp_path, tmp_path / "out", reps=200)
     (row,) = [line for line in text.splitlines() if line.startswith("| vanilla | 2 | 15 |")]
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[3:] == ["15.00", "5.00", "7.50", "2.50", "0.2", "2", "-1.5", "400", "50"]
+    assert cells[3:] == ["15.00", "5.00", "7.50", "2.50", "0.2", "2", "-1.5", "400", "50", "0.25", "0.50"]
 
 
 def test_learning_vs_budget_table_normalises_every_iteration(root: Path) -> None:

@@ -158,7 +158,9 @@ def evaluate(
     except _user_errors() as exc:
         _fail(exc)
     if as_json:
-        typer.echo(json.dumps(result, indent=2))
+        from domino.utils import jsonable
+
+        typer.echo(json.dumps(jsonable(result), indent=2))
         return
     changed = "".join(f", {k}={v}" for k, v in result.get("overrides", {}).items())
     typer.echo(f"{result['method']} on {result['env']} ({result['split']} split, iteration {result['iteration']}, "
@@ -167,6 +169,24 @@ def evaluate(
         typer.echo(f"  {key:40s} {value:10.2f}")
     error = "n/a (no model)" if result["pred_error"] is None else f"{result['pred_error']:.4g}"
     typer.echo(f"  {'mean':40s} {result['mean_return']:10.2f}   one-step pred error {error}")
+    if result.get("instruments"):
+        typer.echo(_instrument_lines(result["instruments"]))
+
+
+def _instrument_lines(ins: dict) -> str:
+    """`domino evaluate`'s instruments on its episodes (domino.training.instruments.plan_check), in words."""
+    k = max(ins["kstep_mse_reward_dims"], key=int, default=None)
+    lines = [f"  plans: imagined {ins['plan_imagined_return']:.2f} vs real {ins['plan_real_return']:.2f} "
+             f"({ins['plan_starts']} starts)"
+             + (f"; k-step MSE on the reward's dims k=1 {ins['kstep_mse_reward_dims']['1']:.3g}, "
+                f"k={k} {ins['kstep_mse_reward_dims'][k]:.3g}" if k is not None else "")]
+    if ins.get("head_share") is not None:
+        lines.append(f"  heads planned with: {', '.join(f'{v:.2f}' for v in ins['head_share'])} of the starts; "
+                     f"switch rate {ins['head_switch_rate']:.2f}")
+    if ins.get("context_within_share") == ins.get("context_within_share"):  # not NaN: a context
+        lines.append(f"  context within-episode share of its variance {ins['context_within_share']:.2f} "
+                     f"(0: constant per episode, 1: no better than the time in an episode)")
+    return "\n".join(lines)
 
 
 @app.command()

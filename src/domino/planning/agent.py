@@ -329,6 +329,11 @@ class MPCAgent:
         """Whether the imagined step runs compiled (``compile=True`` and torch.compile worked)."""
         return self.rollout.compiled
 
+    def context(self) -> torch.Tensor:
+        """Every env's current context [B, C] from its history window (C = 0 for a model without one)."""
+        with torch.inference_mode():
+            return self._encode()
+
     def imagined_returns(self, obs: np.ndarray, actions: torch.Tensor) -> torch.Tensor:
         """Planning scores [B, P] of candidate sequences [B, P, T, A] from obs [B, o] (current contexts/heads)."""
         return self._score(obs, actions, None)

@@ -44,6 +44,8 @@ def plan_check(agent, episodes: Sequence[Episode], time_limit: int, reward_dims:
         same = len(names) == 1 and bool(next(iter(names)))
         agent.set_confounders(np.stack([confounder_vector(ep.confounders) for ep in episodes]) if same else None)
     imagined, real = [], []
+    heads, contexts = [], []  # per scored start with a full history: (env, head), (env, context)
+    full_history = int(getattr(agent.model, "history", 0))
     sq = np.zeros((H, o))  # summed squared error per step ahead and dim
     count = np.zeros(H)
     for t in range(int(lengths.max())):
@@ -66,6 +68,11 @@ def plan_check(agent, episodes: Sequence[Episode], time_limit: int, reward_dims:
                 for b in np.flatnonzero(scored):
                     imagined.append(scores[b])
                     real.append(float(episodes[b].rew[t : t + n[b]].astype(np.float64).sum()))
+                if t >= full_history:
+                    context = agent.context().double().cpu().numpy()
+                    for b in np.flatnonzero(scored):
+                        heads.append((b, int(agent.last_heads[b])))
+                        contexts.append((b, context[b]))
         act_t = np.stack([ep.act[i] for ep, i in zip(episodes, at)])
         nxt_t = np.stack([ep.obs[i + 1] for ep, i in zip(episodes, at)])
         agent.observe(obs_t, act_t, nxt_t)
@@ -80,4 +87,39 @@ def plan_check(agent, episodes: Sequence[Episode], time_limit: int, reward_dims:
         "kstep_mse_reward_dims": {str(k): float(per_dim[k - 1, dims].mean()) if count[k - 1] and dims else nan
                                   for k in ks},
         "kstep_mse_by_dim": {str(k): [float(f"{v:.4g}") for v in per_dim[k - 1]] for k in (1, H) if count[k - 1]},
+        **head_use(heads, int(agent.model.num_heads), agent.head_selection == "adaptive"),
+        "context_within_share": context_within_share(contexts),
     }
+
+
+def head_use(heads: Sequence[tuple[int, int]], num_heads: int, adaptive: bool) -> dict[str, Any]:
+    """Which head the adaptive selection planned with, from (env, head) per scored start in time order:
+    ``head_share`` [num_heads] (share of starts) and ``head_switch_rate`` (share of an env's consecutive starts
+    whose head differs); None/NaN with one head or averaged heads."""
+    if num_heads < 2 or not adaptive or not heads:
+        return {"head_share": None, "head_switch_rate": float("nan")}
+    chosen = np.array([h for _, h in heads])
+    by_env: dict[int, list[int]] = {}
+    for b, h in heads:
+        by_env.setdefault(b, []).append(h)
+    pairs = [(x, y) for hs in by_env.values() for x, y in zip(hs, hs[1:])]
+    return {"head_share": [float(f"{v:.4g}") for v in np.bincount(chosen, minlength=num_heads) / len(chosen)],
+            "head_switch_rate": float(np.mean([x != y for x, y in pairs])) if pairs else float("nan")}
+
+
+def context_within_share(contexts: Sequence[tuple[int, np.ndarray]]) -> float:
+    """How much the inferred context moves within an episode (its confounders are fixed there): the summed
+    within-episode variance of the contexts over their total variance across every episode's starts, from (env,
+    context) per scored start. 0: each episode's context is constant; about 1: it varies within an episode as
+    much as between settings (it tells the settings apart no better than the time within an episode). NaN
+    without a context or with fewer than two starts per episode."""
+    by_env: dict[int, list[np.ndarray]] = {}
+    for b, c in contexts:
+        by_env.setdefault(b, []).append(c)
+    runs = [np.stack(cs) for cs in by_env.values() if len(cs) >= 2]
+    if not runs or runs[0].shape[1] == 0:
+        return float("nan")
+    allc = np.concatenate(runs)
+    total = float(((allc - allc.mean(0)) ** 2).sum())
+    within = float(sum(((r - r.mean(0)) ** 2).sum() for r in runs))
+    return within / total if total > 0 else float("nan")

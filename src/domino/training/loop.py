@@ -538,6 +538,8 @@ def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None 
         "split": split, "episodes_per_setting": n, "overrides": dict(overrides or {}), "mean_return": result.mean_return,
         "return_by_setting": result.by_setting,
         "pred_error": None if trainer is None else trainer.one_step_error(TrajectoryStore(result.episodes)),
+        "instruments": None if trainer is None else _plan_check(cfg, trainer, result.episodes, seed,
+                                                                C.episode_length(cfg.eval.episode_length, cfg.env)),
     }
 
 

@@ -240,23 +240,26 @@ def _instrument_table(group: Mapping[str, Any]) -> list[str]:
         cells = [_last_values(last, "plan_imagined_return"), _last_values(last, "plan_real_return"),
                  _last_values(last, "test_plan_imagined_return"), _last_values(last, "test_plan_real_return"),
                  _last_values(last, "kstep_mse_reward_dims", "1"), _last_values(last, "kstep_mse_reward_dims", str(h)),
-                 _last_values(last, "fresh_nll"), _last_values(last, "grad_steps"), _last_values(last, "epochs_run")]
+                 _last_values(last, "fresh_nll"), _last_values(last, "grad_steps"), _last_values(last, "epochs_run"),
+                 _last_values(last, "test_context_within_share"), _last_values(last, "test_head_switch_rate")]
         if not any(cells[:7]):
             continue
         fmt = lambda v, d: f"{np.mean(v):.{d}f}" if v else "–"  # noqa: E731
         lines.append(f"| {e['label']} | {len(dirs)} | {h} | " + " | ".join(
             [fmt(c, 2) for c in cells[:4]] + [f"{np.mean(c):.3g}" if c else "–" for c in cells[4:7]]
-            + [fmt(c, 0) for c in cells[7:]]) + " |")
+            + [fmt(c, 0) for c in cells[7:9]] + [fmt(c, 2) for c in cells[9:]]) + " |")
     if not lines:
         return []
     return ["\nInstruments at the last iteration (mean over seeds): the planning model's imagined return of the executed "
             "actions over the planning horizon H beside the real return of the same steps (collected data: the model "
             "that planned it; test: after training), the k-step MSE on the reward's observation dims along the "
-            "collected trajectories, the one-step NLL of the new data before training on it, and the last model "
-            "update's gradient steps and epochs:\n",
+            "collected trajectories, the one-step NLL of the new data before training on it, the last model "
+            "update's gradient steps and epochs, and on the test episodes the context's within-episode share of its "
+            "variance (0: constant per episode, as the confounders are; 1: it tells settings apart no better than "
+            "the time in an episode) and how often the adaptive head changes between plans 10 steps apart:\n",
             "| method | seeds | H | imagined (collect) | real (collect) | imagined (test) | real (test) | MSE k=1 "
-            "(reward dims) | MSE k=H (reward dims) | fresh NLL | grad steps | epochs |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines]
+            "(reward dims) | MSE k=H (reward dims) | fresh NLL | grad steps | epochs | context within | head switch |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines]
 
 
 VISUALIZE_JSON = Path("visualize") / "visualize.json"  # `domino visualize RUN`'s default output, inside the run
