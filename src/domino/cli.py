@@ -214,7 +214,7 @@ def collect(
     dest: Path = typer.Argument(..., help="The committed results tree they go to, at the same relative paths."),
     unfinished_: Optional[str] = typer.Option(None, "--unfinished", help="Where unfinished runs go (default: skipped); a finished run's copy there is removed."),
 ) -> None:
-    """Copy the small outputs of run directories (config.yaml, metrics.jsonl, variant.yaml, visualize's json/md; no
+    """Copy the small outputs of run directories (config.yaml, metrics.jsonl, variant.yaml, evaluate.json, visualize's json/md; no
     buffer, no checkpoint) into a results tree to commit: `domino report` and `domino sweep` read them there."""
     try:
         from domino.experiments.collect import collect as collect_runs

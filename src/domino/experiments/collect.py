@@ -1,5 +1,5 @@
 """``domino collect``: the small outputs of run directories (config, metrics, sweep variant, what ``domino
-visualize`` measured; never a buffer or checkpoint) copied into a results tree that is committed, so a table too
+visualize`` measured, ``domino evaluate --json`` saved as ``evaluate.json``; never a buffer or checkpoint) copied into a results tree that is committed, so a table too
 big for one session fills up over several and ``domino report`` regenerates it from the repository. A finished run
 goes to the tree, an unfinished one (optionally) to a tree of its own, which its finished copy later replaces."""
 
@@ -14,7 +14,7 @@ from domino.runs import CONFIG, METRICS, RunDirError, load_run_config, read_metr
 from domino.training.ppo import load_ppo_config
 from domino.utils import atomic_write_bytes
 
-SMALL_FILES = (CONFIG, METRICS, "variant.yaml", "visualize/visualize.json", "visualize/visualize.md")
+SMALL_FILES = (CONFIG, METRICS, "variant.yaml", "evaluate.json", "visualize/visualize.json", "visualize/visualize.md")
 
 
 @dataclass(frozen=True)
