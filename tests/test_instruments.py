@@ -119,7 +119,7 @@ def test_head_use_and_context_drift_by_hand():
     use = head_use([(0, 1), (1, 0), (0, 1), (1, 2), (0, 0), (1, 2)], num_heads=3, adaptive=True)
     assert use["head_share"] == pytest.approx([2 / 6, 2 / 6, 2 / 6], abs=1e-4)  # 4 significant digits
     assert use["head_switch_rate"] == pytest.approx(2 / 4)  # env 0: 1 1 0 (one switch); env 1: 0 2 2 (one)
-    assert head_use([(0, 0)], 1, True)["head_share"] is None and np.isnan(head_use([(0, 0)], 3, False)["head_switch_rate"])
+    assert head_use([(0, 0)], 1, True)["head_share"] is None and head_use([(0, 0)], 3, False)["head_switch_rate"] is None
     rng = np.random.default_rng(0)
     constant = [(b, np.array([b, -b], float)) for b in range(3) for _ in range(4)]
     assert context_within_share(constant) == 0.0  # each episode's context fixed, episodes apart
@@ -127,11 +127,11 @@ def test_head_use_and_context_drift_by_hand():
     x = np.stack([c for _, c in noisy]).reshape(3, 4, 2)
     want = ((x - x.mean(1, keepdims=True)) ** 2).sum() / ((x - x.reshape(-1, 2).mean(0)) ** 2).sum()
     assert context_within_share(noisy) == pytest.approx(want) and 0 < want < 1
-    assert np.isnan(context_within_share([(0, np.zeros(0)), (0, np.zeros(0))]))  # no context
+    assert context_within_share([(0, np.zeros(0)), (0, np.zeros(0))]) is None  # no context
 
 
 def test_plan_check_without_heads_or_context_reports_none():
     model = _pendulum()
     eps = _episodes(model, PENDULUM, {"mass": 1.0, "length": 1.0}, count=2, steps=25)
     out = plan_check(_agent(model, PENDULUM, 2), eps, time_limit=25)
-    assert out["head_share"] is None and np.isnan(out["head_switch_rate"]) and np.isnan(out["context_within_share"])
+    assert out["head_share"] is None and out["head_switch_rate"] is None and out["context_within_share"] is None

@@ -59,7 +59,7 @@ def test_tiny_run_of_every_method_makes_a_valid_run_dir(tmp_path, method):
     assert ins["head_share"] is None or sum(ins["head_share"]) == pytest.approx(1.0, abs=1e-3)
     within = ins["context_within_share"]
     if method == "vanilla":
-        assert np.isnan(within)
+        assert within is None
     elif method == "oracle-context":  # the true confounders: fixed within an episode, different across settings
         assert within == pytest.approx(0.0, abs=1e-9)
     else:

@@ -599,17 +599,20 @@ def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:
 
 
 def test_a_variant_equal_to_a_presets_plain_run_is_that_methods_row(tmp_path: Path) -> None:
-    """A sweep variant (variant.yaml) whose config is a preset's plain run field for field reports under its method
-    and that preset (it pairs with the other methods there); a variant that changes something keeps its own row."""
+    """A sweep variant (variant.yaml) whose config is another preset's plain run field for field reports under its
+    method and that preset (it pairs with the other methods there); a variant that changes something, or equals
+    its own preset's plain run (N = 2 of an N sweep), keeps its own row."""
     run = {S1: -600.0, S2: -800.0}
     same = write_run(tmp_path, "vanilla", 0, [run], [-700.0], overrides={"model.max_batches_per_epoch": 0},
                      preset="paper-model", name="vanilla-full-paper-model-s0")
     other = write_run(tmp_path, "vanilla", 0, [run], [-700.0], overrides={"model.lr": 0.5}, preset="paper-model",
                       name="vanilla-lr-paper-model-s0")
-    for run_dir, name in ((same, "vanilla-full"), (other, "vanilla-lr")):
+    own = write_run(tmp_path, "vanilla", 0, [run], [-700.0], preset="paper-model", name="vanilla-plain-paper-model-s0")
+    for run_dir, name in ((same, "vanilla-full"), (other, "vanilla-lr"), (own, "vanilla-plain")):
         (run_dir / "variant.yaml").write_text(yaml.safe_dump({"name": name, "method": "vanilla", "set": {}}))
     rows = {r.path.name: (r.method, r.preset) for r in load_runs(tmp_path)}
-    assert rows == {same.name: ("vanilla", "mujoco"), other.name: ("vanilla-lr", "paper-model")}
+    assert rows == {same.name: ("vanilla", "mujoco"), other.name: ("vanilla-lr", "paper-model"),
+                    own.name: ("vanilla-plain", "paper-model")}  # its own preset's plain run: a named sweep point
 
 
 def test_context_table_reads_what_domino_visualize_wrote(root: Path) -> None:

@@ -183,7 +183,7 @@ def _instrument_lines(ins: dict) -> str:
     if ins.get("head_share") is not None:
         lines.append(f"  heads planned with: {', '.join(f'{v:.2f}' for v in ins['head_share'])} of the starts; "
                      f"switch rate {ins['head_switch_rate']:.2f}")
-    if ins.get("context_within_share") == ins.get("context_within_share"):  # not NaN: a context
+    if ins.get("context_within_share") is not None:  # a context
         lines.append(f"  context within-episode share of its variance {ins['context_within_share']:.2f} "
                      f"(0: constant per episode, 1: no better than the time in an episode)")
     return "\n".join(lines)

@@ -95,31 +95,31 @@ def plan_check(agent, episodes: Sequence[Episode], time_limit: int, reward_dims:
 def head_use(heads: Sequence[tuple[int, int]], num_heads: int, adaptive: bool) -> dict[str, Any]:
     """Which head the adaptive selection planned with, from (env, head) per scored start in time order:
     ``head_share`` [num_heads] (share of starts) and ``head_switch_rate`` (share of an env's consecutive starts
-    whose head differs); None/NaN with one head or averaged heads."""
+    whose head differs); None with one head or averaged heads."""
     if num_heads < 2 or not adaptive or not heads:
-        return {"head_share": None, "head_switch_rate": float("nan")}
+        return {"head_share": None, "head_switch_rate": None}
     chosen = np.array([h for _, h in heads])
     by_env: dict[int, list[int]] = {}
     for b, h in heads:
         by_env.setdefault(b, []).append(h)
     pairs = [(x, y) for hs in by_env.values() for x, y in zip(hs, hs[1:])]
     return {"head_share": [float(f"{v:.4g}") for v in np.bincount(chosen, minlength=num_heads) / len(chosen)],
-            "head_switch_rate": float(np.mean([x != y for x, y in pairs])) if pairs else float("nan")}
+            "head_switch_rate": float(np.mean([x != y for x, y in pairs])) if pairs else None}
 
 
-def context_within_share(contexts: Sequence[tuple[int, np.ndarray]]) -> float:
+def context_within_share(contexts: Sequence[tuple[int, np.ndarray]]) -> float | None:
     """How much the inferred context moves within an episode (its confounders are fixed there): the summed
     within-episode variance of the contexts over their total variance across every episode's starts, from (env,
     context) per scored start. 0: each episode's context is constant; about 1: it varies within an episode as
-    much as between settings (it tells the settings apart no better than the time within an episode). NaN
+    much as between settings (it tells the settings apart no better than the time within an episode). None
     without a context or with fewer than two starts per episode."""
     by_env: dict[int, list[np.ndarray]] = {}
     for b, c in contexts:
         by_env.setdefault(b, []).append(c)
     runs = [np.stack(cs) for cs in by_env.values() if len(cs) >= 2]
     if not runs or runs[0].shape[1] == 0:
-        return float("nan")
+        return None
     allc = np.concatenate(runs)
     total = float(((allc - allc.mean(0)) ** 2).sum())
     within = float(sum(((r - r.mean(0)) ** 2).sum() for r in runs))
-    return within / total if total > 0 else float("nan")
+    return within / total if total > 0 else None

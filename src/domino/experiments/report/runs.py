@@ -93,8 +93,9 @@ def _fmt_value(v: Any) -> str:
 
 def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
     """Run directories (with at least one metrics line) under a folder (any depth), or the given run directories.
-    A sweep variant's run is a row named after the variant, unless its config is a preset's plain run of its
-    method (``C.preset_of``): then it is that method's row at that preset."""
+    A sweep variant's run is a row named after the variant (``domino-N2`` of an N sweep, even where N = 2 is its
+    preset's default), unless its config is another preset's plain run of its method (``C.preset_of``: a preset
+    that names the variant came later): then it is that method's row at that preset."""
     if isinstance(source, (str, Path)):
         dirs = [p.parent for p in sorted(Path(source).rglob("config.yaml"))]
     else:
@@ -108,9 +109,9 @@ def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
         method, preset = cfg["method"], str(cfg.get("preset", ""))
         if (run / "variant.yaml").exists():  # a sweep config's variant (sweep.Variant): a row of its own ...
             same = _plain_preset(cfg)
-            if same is None:
+            if same is None or same == preset:
                 method = str((yaml.safe_load((run / "variant.yaml").read_text()) or {}).get("name") or method)
-            else:  # ... unless it is a preset's plain run of its method (a preset that names it came later)
+            else:  # ... unless it is another preset's plain run of its method (a preset that names it came later)
                 preset = same
         runs.append(Run(run, cfg["env"], method, preset, int(cfg.get("seed", 0)), planner_budget(cfg), records, cfg))
     return sorted(runs, key=lambda r: (r.env, r.method, r.seed, str(r.path)))

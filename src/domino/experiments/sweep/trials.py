@@ -148,11 +148,13 @@ def resolve_ppo(trial: Trial):
 
 
 def _same_run_dir(cfg: Any, alias_dir: Path) -> Path | None:
-    """A run directory under ``alias_dir`` made with exactly ``cfg`` bar the preset's name (a sweep variant that a
-    later preset names, a reference agent at another preset with the same planner), or None: the sweep's trial."""
+    """A run directory under ``alias_dir`` made at another preset with exactly ``cfg`` bar the preset's name (a
+    sweep variant that a later preset names, a reference agent at another preset with the same planner), or None:
+    the sweep's trial. (A variant at the trial's own preset is a named row of its own: ``load_runs``.)"""
     for run_dir in sorted(alias_dir.glob(f"*-s{cfg.seed}")) if alias_dir.is_dir() else ():
         try:
-            if C.same_run(load_run_config(run_dir), cfg):
+            saved = load_run_config(run_dir)
+            if saved.preset != cfg.preset and C.same_run(saved, cfg):
                 return run_dir
         except (RunDirError, C.ConfigError):  # not a model-based run directory, or one this install cannot read
             continue
