@@ -30,7 +30,8 @@ def plan_check(agent, episodes: Sequence[Episode], time_limit: int, reward_dims:
 
     Returns ``plan_imagined_return`` / ``plan_real_return`` (means over the scored starts of the H-step
     returns), ``plan_starts``, ``kstep_mse`` {k: MSE over dims}, ``kstep_mse_reward_dims`` {k: MSE over the
-    reward's dims} and ``kstep_mse_by_dim`` {k: [o] MSE per dim} for k in (1, 5, H) with k ≤ H.
+    reward's dims} and ``kstep_mse_by_dim`` {k: [o] MSE per dim} for k in (1, 5, H) with k ≤ H; and, over the
+    starts with a full history, ``head_share`` / ``head_switch_rate`` (``head_use``) and ``context_within_share``.
     """
     B, H = len(episodes), int(agent.cem.horizon)
     if agent.num_envs != B:
