@@ -1,7 +1,8 @@
 """``domino collect``: the small outputs of run directories (config, metrics, sweep variant, what ``domino
-visualize`` measured, ``domino evaluate --json`` saved as ``evaluate.json``; never a buffer or checkpoint) copied into a results tree that is committed, so a table too
-big for one session fills up over several and ``domino report`` regenerates it from the repository. A finished run
-goes to the tree, an unfinished one (optionally) to a tree of its own, which its finished copy later replaces."""
+visualize`` measured, ``domino evaluate --json`` saved as ``evaluate.json``; never a buffer or checkpoint) copied
+into a results tree that is committed, so a table too big for one session fills up over several and ``domino
+report`` regenerates it from the repository. A finished run goes to the tree, an unfinished one (optionally) to a
+tree of its own, which its finished copy later replaces."""
 
 from __future__ import annotations
 
@@ -41,16 +42,16 @@ def planned_iterations(run_dir: Path) -> int:
     return load_run_config(run_dir).iterations
 
 
-def _check_target(source: Path, target: Path) -> None:
+def _check_target(k: Kept) -> None:
     """Refuse to overwrite another run's outputs or a copy that holds more iterations than the source."""
-    if not (target / CONFIG).exists():
+    if not (k.target / CONFIG).exists():
         return
-    if (target / CONFIG).read_bytes() != (source / CONFIG).read_bytes():
-        raise RunDirError(f"{str(target)!r} holds another run (its {CONFIG} differs from {str(source / CONFIG)!r}); "
-                          f"collect into another folder")
-    have, new = len(read_metrics(target)), len(read_metrics(source))
-    if have > new:
-        raise RunDirError(f"{str(target)!r} holds {have} iterations, {str(source)!r} only {new}: not overwritten")
+    if (k.target / CONFIG).read_bytes() != (k.source / CONFIG).read_bytes():
+        raise RunDirError(f"{str(k.target)!r} holds another run (its {CONFIG} differs from "
+                          f"{str(k.source / CONFIG)!r}); collect into another folder")
+    have = len(read_metrics(k.target))
+    if have > k.done:
+        raise RunDirError(f"{str(k.target)!r} holds {have} iterations, {str(k.source)!r} only {k.done}: not overwritten")
 
 
 def collect(source: Path, dest: Path, unfinished: Path | None = None) -> list[Kept]:
@@ -59,17 +60,17 @@ def collect(source: Path, dest: Path, unfinished: Path | None = None) -> list[Ke
     run's earlier copy under ``unfinished`` is removed. RunDirError before anything is written if a target holds
     another run or more iterations."""
     source, dest = Path(source), Path(dest)
-    runs = [p.parent for p in sorted(source.rglob(CONFIG)) if "_ray" not in p.relative_to(source).parts
-            and read_metrics(p.parent)]
     plan: list[Kept] = []
-    for run_dir in runs:
-        rel = run_dir.relative_to(source)
-        done, total = len(read_metrics(run_dir)), planned_iterations(run_dir)
+    for run_dir in (p.parent for p in sorted(source.rglob(CONFIG)) if "_ray" not in p.relative_to(source).parts):
+        done = len(read_metrics(run_dir))  # each metrics file read once
+        if not done:
+            continue
+        total = planned_iterations(run_dir)
         root = dest if done >= total else unfinished
         if root is not None:
-            plan.append(Kept(run_dir, Path(root) / rel, done, total))
+            plan.append(Kept(run_dir, Path(root) / run_dir.relative_to(source), done, total))
     for k in plan:
-        _check_target(k.source, k.target)
+        _check_target(k)
     for k in plan:
         for name in SMALL_FILES:
             if (k.source / name).is_file():

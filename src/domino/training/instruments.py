@@ -100,10 +100,7 @@ def head_use(heads: Sequence[tuple[int, int]], num_heads: int, adaptive: bool) -
     if num_heads < 2 or not adaptive or not heads:
         return {"head_share": None, "head_switch_rate": None}
     chosen = np.array([h for _, h in heads])
-    by_env: dict[int, list[int]] = {}
-    for b, h in heads:
-        by_env.setdefault(b, []).append(h)
-    pairs = [(x, y) for hs in by_env.values() for x, y in zip(hs, hs[1:])]
+    pairs = [(x, y) for hs in _by_env(heads).values() for x, y in zip(hs, hs[1:])]
     return {"head_share": [float(f"{v:.4g}") for v in np.bincount(chosen, minlength=num_heads) / len(chosen)],
             "head_switch_rate": float(np.mean([x != y for x, y in pairs])) if pairs else None}
 
@@ -114,13 +111,18 @@ def context_within_share(contexts: Sequence[tuple[int, np.ndarray]]) -> float | 
     context) per scored start. 0: each episode's context is constant; about 1: it varies within an episode as
     much as between settings (it tells the settings apart no better than the time within an episode). None
     without a context or with fewer than two starts per episode."""
-    by_env: dict[int, list[np.ndarray]] = {}
-    for b, c in contexts:
-        by_env.setdefault(b, []).append(c)
-    runs = [np.stack(cs) for cs in by_env.values() if len(cs) >= 2]
+    runs = [np.stack(cs) for cs in _by_env(contexts).values() if len(cs) >= 2]
     if not runs or runs[0].shape[1] == 0:
         return None
     allc = np.concatenate(runs)
     total = float(((allc - allc.mean(0)) ** 2).sum())
     within = float(sum(((r - r.mean(0)) ** 2).sum() for r in runs))
     return within / total if total > 0 else None
+
+
+def _by_env(pairs: Sequence[tuple[int, Any]]) -> dict[int, list[Any]]:
+    """(env, value) pairs grouped by env, each env's values in their order."""
+    out: dict[int, list[Any]] = {}
+    for b, v in pairs:
+        out.setdefault(b, []).append(v)
+    return out
