@@ -440,3 +440,14 @@ def test_the_ray_probe_accepts_a_grpc_server():
         _check_reachable(f"127.0.0.1:{port}")  # no RayConnectionError
     finally:
         server.stop(0)
+
+
+def test_evaluate_text_with_heads_but_one_start_per_episode():
+    """The instruments' text where heads were used but no episode had two starts (no switch rate to print)."""
+    from domino.cli import _instrument_lines
+
+    ins = {"plan_imagined_return": 1.0, "plan_real_return": 2.0, "plan_starts": 4, "kstep_mse_reward_dims": {"1": 0.5},
+           "head_share": [0.75, 0.25], "head_switch_rate": None, "context_within_share": None}
+    assert _instrument_lines(ins).splitlines()[1] == "  heads planned with: 0.75, 0.25 of the starts"
+    ins["head_switch_rate"] = 0.5
+    assert _instrument_lines(ins).splitlines()[1].endswith("of the starts; switch rate 0.50")

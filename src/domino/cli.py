@@ -181,8 +181,9 @@ def _instrument_lines(ins: dict) -> str:
              + (f"; k-step MSE on the reward's dims k=1 {ins['kstep_mse_reward_dims']['1']:.3g}, "
                 f"k={k} {ins['kstep_mse_reward_dims'][k]:.3g}" if k is not None else "")]
     if ins.get("head_share") is not None:
-        lines.append(f"  heads planned with: {', '.join(f'{v:.2f}' for v in ins['head_share'])} of the starts; "
-                     f"switch rate {ins['head_switch_rate']:.2f}")
+        switches = ins.get("head_switch_rate")  # None with one start per episode: no consecutive pair
+        lines.append(f"  heads planned with: {', '.join(f'{v:.2f}' for v in ins['head_share'])} of the starts"
+                     + (f"; switch rate {switches:.2f}" if switches is not None else ""))
     if ins.get("context_within_share") is not None:  # a context
         lines.append(f"  context within-episode share of its variance {ins['context_within_share']:.2f} "
                      f"(0: constant per episode, 1: no better than the time in an episode)")
