@@ -261,6 +261,11 @@ def test_cli_report_prints_normalised_table(root: Path) -> None:
     res = CliRunner().invoke(app, ["report", str(root)])
     assert res.exit_code == 0, res.output
     assert "| oracle | 2 | – |" in res.stdout and "oracle-context (privileged)" in res.stdout
+    cut = CliRunner().invoke(app, ["report", str(root), "--at-steps", "150", "--out", str(root / "cut")])
+    assert cut.exit_code == 0, cut.output
+    assert "| domino | 3 | 0 |" in cut.stdout and (root / "cut" / "results.md").read_text() == cut.stdout[:-1]
+    missing = CliRunner().invoke(app, ["report", str(root), str(root / "nowhere")])
+    assert missing.exit_code == 2 and "does not exist" in missing.output
 
 
 @pytest.mark.slow
@@ -629,3 +634,46 @@ def test_context_table_reads_what_domino_visualize_wrote(root: Path) -> None:
     assert "| domino | 2 | 1 | random | 0.40 | 0.60 | 0.80 | 0.40 |" in text
     assert "| method | runs | iteration | policy | disentanglement | completeness | R² mass | R² length |" in text
     assert "| tmcl | " not in text.split("What the contexts encode")[1].split("\n\n")[1]
+
+
+def test_a_cut_scores_every_run_at_the_last_iteration_within_the_budget(tmp_path: Path) -> None:
+    """``max_env_steps``: a 3-iteration run (100, 200, 300 env steps) cut at 250 is scored at iteration 1 and is the
+    run of 2 iterations (its config says so); a 6-iteration sweep variant of ``paper-model`` + full epochs cut at
+    5 iterations is ``mujoco``'s plain run; the reference rows (0 env steps) stay; a run with no iteration within
+    the budget is left out; the report says how it cut, and reads several roots as one."""
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
+    tests = [{S1: -1100.0 + 1000 * f, S2: -1300.0 + 1000 * f} for f in (0.0, 0.5, 1.0)]
+    write_run(tmp_path, "vanilla", 0, tests, [-1200.0, -700.0, -200.0])
+    runs = {r.path.name: r for r in load_runs(tmp_path, max_env_steps=250)}
+    assert [len(runs[n].records) for n in ("oracle-demo-s0", "random-demo-s0", "vanilla-demo-s0")] == [1, 1, 2]
+    assert runs["vanilla-demo-s0"].config["iterations"] == 2
+    assert load_runs(tmp_path)[-1].config["iterations"] == C.build_config(ENV, "vanilla", "demo").iterations
+    assert {r.path.name for r in load_runs(tmp_path, max_env_steps=50)} == {"oracle-demo-s0", "random-demo-s0"}
+    (group,) = normalised_scores(tmp_path, reps=50, max_env_steps=250)[ENV]
+    assert group["methods"]["vanilla"]["iteration"] == 1 and group["methods"]["vanilla"]["test_iqm"][0] == pytest.approx(0.5)
+    # a 6-iteration variant of paper-model with full epochs: cut at 5 iterations it is `mujoco`'s plain run
+    long = [tests[0]] * 6
+    other = tmp_path / "more"
+    variant = write_run(other, "vanilla", 1, long, [-1200.0] * 6, preset="paper-model", name="vanilla-full-paper-model-s1",
+                        overrides={"model.max_batches_per_epoch": 0, "iterations": 6})
+    (variant / "variant.yaml").write_text(yaml.safe_dump({"name": "vanilla-full", "method": "vanilla", "set": {}}))
+    assert C.build_config(ENV, "vanilla", "mujoco").iterations == 5
+    ((r_full,), (r_cut,)) = load_runs(other), load_runs(other, max_env_steps=500)
+    assert (r_full.method, r_full.preset, len(r_full.records)) == ("vanilla-full", "paper-model", 6)
+    assert (r_cut.method, r_cut.preset, len(r_cut.records)) == ("vanilla", "mujoco", 5)
+    text = report([tmp_path, other], tmp_path / "out", reps=50, max_env_steps=250)
+    assert text.startswith(f"# Results under `{tmp_path}`, `{other}`\n")
+    assert "within 250 env steps collected (`domino report --at-steps 250`)" in text
+    assert "| vanilla | 1 | 1 |" in text  # the demo-budget row, scored at iteration 1
+
+
+def test_a_cut_run_ignores_what_domino_visualize_wrote_at_another_iteration(root: Path) -> None:
+    """visualize.json of the final model (iteration 1) is not the cut run's (iteration 0): no context row."""
+    out = root / "pendulum-m-l" / "domino-demo-s0" / "visualize"
+    out.mkdir()
+    (out / "visualize.json").write_text(json.dumps({
+        "iteration": 1, "policy": "random", "score": {"disentanglement": 0.5, "completeness": 0.5},
+        "probe": {"confounders": ["mass", "length"], "r2": [[0.9, 0.0], [0.1, 0.8], [0.9, 0.6]]}}))
+    assert "What the contexts encode" in report(root, root / "out", reps=20)
+    assert "What the contexts encode" not in report(root, root / "out2", reps=20, max_env_steps=150)

@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from domino.runs import run_name  # light: yaml, numpy (the CLI imports its heavy parts lazily)
+from domino.runs import VISUALIZE, run_name  # light: yaml, numpy (the CLI imports its heavy parts lazily)
 
 app = typer.Typer(
     add_completion=False,
@@ -192,19 +192,23 @@ def _instrument_lines(ins: dict) -> str:
 
 @app.command()
 def report(
-    root: Path = typer.Argument(..., help="A folder of run directories (any depth)."),
-    out_: Optional[str] = typer.Option(None, "--out", help="Where results.md and the PNGs go (default: ROOT)."),
+    roots: list[Path] = typer.Argument(..., help="Folders of run directories (any depth), read as one, e.g. "
+                                                 "results/mujoco results/unfinished/mujoco."),
+    out_: Optional[str] = typer.Option(None, "--out", help="Where results.md and the PNGs go (default: the first ROOT)."),
+    at_steps: Optional[int] = typer.Option(None, "--at-steps", min=1, help="Score every run at its last iteration "
+                                           "within this many env steps collected (a 20k-step run beside 10k-step ones)."),
 ) -> None:
     """results.md + learning-curve PNGs from run directories, grouped by env and planner budget: raw returns (mean ± std
     over seeds) and scores normalised by the oracle/random rows of the same budget (mean and IQM, 95 % CIs)."""
     try:
         from domino.experiments.report import report as make_report
 
-        if not root.is_dir():
-            raise FileNotFoundError(f"{str(root)!r} is not a directory of run directories" if root.exists()
-                                    else f"report root {str(root)!r} does not exist")
-        out = _out_dir(out_) if out_ is not None else _out_dir(str(root), "ROOT")
-        typer.echo(make_report(root, out))
+        for root in roots:
+            if not root.is_dir():
+                raise FileNotFoundError(f"{str(root)!r} is not a directory of run directories" if root.exists()
+                                        else f"report root {str(root)!r} does not exist")
+        out = _out_dir(out_) if out_ is not None else _out_dir(str(roots[0]), "ROOT")
+        typer.echo(make_report(roots, out, max_env_steps=at_steps))
     except _user_errors() as exc:
         _fail(exc)
 
@@ -408,7 +412,7 @@ def visualize(
     try:
         from domino.experiments.visualize import run_visualize
 
-        out = _out_dir(out_) if out_ is not None else (_out_dir(str(run_dir / "visualize")) if run_dir.is_dir() else None)
+        out = _out_dir(out_) if out_ is not None else (_out_dir(str(run_dir / VISUALIZE)) if run_dir.is_dir() else None)
         payload = run_visualize(run_dir, out, policy, episode_length, episodes, sweep_episodes, max_values,
                                 tsne=tsne, seed=seed, log=lambda m: typer.echo(m, err=True))
     except _user_errors() as exc:

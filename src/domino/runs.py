@@ -41,6 +41,8 @@ import numpy as np
 import yaml
 
 CONFIG, METRICS, CHECKPOINT, BUFFER, TB, LOCK = "config.yaml", "metrics.jsonl", "checkpoint.pt", "buffer", "tb", ".lock"
+VISUALIZE = "visualize"  # `domino visualize RUN`'s default output folder, inside the run (visualize.json, .md, PNGs)
+VISUALIZE_JSON, VISUALIZE_MD = f"{VISUALIZE}/visualize.json", f"{VISUALIZE}/visualize.md"
 
 
 class RunDirError(RuntimeError):

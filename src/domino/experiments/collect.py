@@ -11,11 +11,11 @@ from pathlib import Path
 
 import yaml
 
-from domino.runs import CONFIG, METRICS, RunDirError, load_run_config, read_metrics
+from domino.runs import CONFIG, METRICS, VISUALIZE_JSON, VISUALIZE_MD, RunDirError, load_run_config, read_metrics
 from domino.training.ppo import load_ppo_config
 from domino.utils import atomic_write_bytes
 
-SMALL_FILES = (CONFIG, METRICS, "variant.yaml", "evaluate.json", "visualize/visualize.json", "visualize/visualize.md")
+SMALL_FILES = (CONFIG, METRICS, "variant.yaml", "evaluate.json", VISUALIZE_JSON, VISUALIZE_MD)
 
 
 @dataclass(frozen=True)

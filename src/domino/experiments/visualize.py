@@ -63,7 +63,7 @@ from domino import config as C
 from domino.data import TrajectoryStore
 from domino.envs.registry import env_class
 from domino.experiments.modelbench import centroid_accuracy, context_groups, probe_data, r2_matrix
-from domino.runs import CHECKPOINT, RunDirError, derive_seed, load_checkpoint, load_run_config
+from domino.runs import CHECKPOINT, VISUALIZE, RunDirError, derive_seed, load_checkpoint, load_run_config
 from domino.training.build import make_agent, make_trainer
 from domino.training.loop import load_trainer_state
 from domino.training.rollout import make_envs, rollout
@@ -224,7 +224,7 @@ def run_visualize(run_dir: str | os.PathLike, out: str | os.PathLike | None = No
     history = int(trainer.config.history)
     if episode_length <= history:
         raise ValueError(f"episode-length must exceed the context's history ({history} steps), got {episode_length}")
-    out = Path(out) if out is not None else Path(run_dir) / "visualize"
+    out = Path(out) if out is not None else Path(run_dir) / VISUALIZE
     f2, f1 = f2_settings(cfg.env), f1_sweeps(cfg.env, max_values)
     plan = _episode_plan(f2, f1, episodes, sweep_episodes)
     log(f"visualize: {cfg.method} on {cfg.env} (iteration {iteration}); {len(plan)} episodes: "

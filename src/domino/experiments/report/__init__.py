@@ -27,7 +27,7 @@ from domino.experiments.report.runs import (
     Run,
     budget_text,
     eval_protocol,
-    find_runs,
+    as_runs,
     load_runs,
     method_label,
     planner_budget,
@@ -40,25 +40,32 @@ from domino.experiments.report.stats import (
     iqm,
     stratified_bootstrap_ci,
 )
-from domino.experiments.report.tables import CONTEXT_BASE, group_tables, returns_table, scores_markdown, suite_markdown
+from domino.experiments.report.tables import CONTEXT_BASE, group_tables, scores_markdown, suite_markdown
 
 __all__ = [
     "BASELINE_METHODS", "BOOTSTRAP_REPS", "CONTEXT_BASE", "CURVES", "ICEM_ONLY", "NOT_BUDGET", "PRIVILEGED_METHODS",
-    "Run", "aggregate_iqm", "aggregate_mean", "baseline_lines", "budget_text", "eval_protocol", "find_runs", "iqm",
+    "Run", "aggregate_iqm", "aggregate_mean", "as_runs", "baseline_lines", "budget_text", "eval_protocol", "iqm",
     "load_runs", "method_label", "normalised_scores", "planner_budget", "plot_learning_curves", "plot_pred_error",
-    "report", "returns_table", "run_cost", "scores_markdown", "stratified_bootstrap_ci", "suite_markdown",
+    "report", "run_cost", "scores_markdown", "stratified_bootstrap_ci", "suite_markdown",
 ]
 
 
-def report(root: Path, out: Path | None = None, reps: int = BOOTSTRAP_REPS) -> str:
-    """``results.md`` and one learning-curve PNG per env (and planner budget), written to ``out`` (default:
-    ``root``); returns the markdown. Per env and budget: the normalised-score summary (oracle and random rows on
-    top), test return per setting, test return per iteration (learned methods) and the curves (oracle and
-    random as dashed lines)."""
-    root = Path(root)
-    out = Path(out or root)
-    scores = normalised_scores(root, reps=reps)
-    md = [f"# Results under `{root}`\n"]
+def report(root: Path | str | list[Path | str], out: Path | None = None, reps: int = BOOTSTRAP_REPS,
+           max_env_steps: int | None = None) -> str:
+    """``results.md`` and one learning-curve PNG per env (and planner budget), written to ``out`` (default: the
+    first ``root``); returns the markdown. ``root``: a folder of run directories (any depth) or several, read as
+    one (e.g. the results tree and its unfinished runs). Per env and budget: the normalised-score summary (oracle
+    and random rows on top), test return per setting, test return per iteration (learned methods) and the curves
+    (oracle and random as dashed lines). ``max_env_steps``: every run scored at its last iteration within that
+    many env steps (``load_runs``)."""
+    roots = [Path(r) for r in ([root] if isinstance(root, (str, Path)) else root)]
+    out = Path(out or roots[0])
+    source = roots[0] if len(roots) == 1 else [p.parent for r in roots for p in sorted(r.rglob("config.yaml"))]
+    scores = normalised_scores(source, reps=reps, max_env_steps=max_env_steps)
+    md = [f"# Results under {', '.join(f'`{r}`' for r in roots)}\n"]
+    if max_env_steps is not None:
+        md.append(f"Every run scored at its last iteration within {max_env_steps:,} env steps collected (`domino report "
+                  f"--at-steps {max_env_steps}`): a longer run cut there is the run of that many iterations.\n")
     if suite := suite_markdown(scores):
         md.append(suite)
     for env, groups in scores.items():

@@ -9,7 +9,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from domino.experiments.report.runs import _config_value, _curves, _eval_length
+from domino.experiments.report.runs import Run, _curves, as_runs
 
 CURVES = (("test_return", "test return (unseen confounders)"), ("train_return", "train-split return"),
           ("pred_error_test", "one-step prediction error (test split)"))
@@ -22,10 +22,11 @@ def baseline_lines(group: Mapping[str, Any]) -> dict[str, dict[str, float]]:
             for a, b in group["baselines"].items() if b is not None}
 
 
-def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, title: str = "",
+def plot_learning_curves(runs: Mapping[str, Path | Run | list[Path | Run]], out_png: Path, title: str = "",
                          baselines: Mapping[str, Mapping[str, float]] | None = None,
                          curves: tuple = CURVES) -> Path:
     """One panel per curve (test return, train return, test prediction error) vs iteration; mean ± std over seeds.
+    ``runs``: per label, run directories or the loaded runs (``report.Run``, as scored: cuts kept).
     ``baselines`` ({label: {"test_return": v, "train_return": v}}) are drawn as dashed horizontal lines;
     ``curves``: a subset of ``CURVES`` (PPO runs: the returns only)."""
     import matplotlib  # heavy, and only the figures need it: imported here
@@ -34,15 +35,15 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
     import matplotlib.pyplot as plt
     from matplotlib.ticker import LogLocator, MaxNLocator, StrMethodFormatter
 
+    runs = {label: as_runs(v) for label, v in runs.items()}
     fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.8))
-    first = [next(iter([d] if isinstance(d, Path) else d)) for d in runs.values()][:1]
-    length = _eval_length(first[0]) if first else None
+    first = next(iter(runs.values()), [])
+    length = dict(first[0].budget).get("eval.episode_length") if first else None
     ylabels = {"test_return": f"return per {length}-step episode" if length else "return per episode",
                "train_return": f"return per {length}-step episode" if length else "return per episode",
                "pred_error_test": "MSE of s_t+1, raw observation units²"}
     steps_of_it = None
     for label, dirs in runs.items():
-        dirs = [dirs] if isinstance(dirs, Path) else list(dirs)
         steps = _curves(dirs, "env_steps").mean(0)  # env steps collected after each iteration
         steps_of_it = steps if steps_of_it is None or len(steps) > len(steps_of_it) else steps_of_it
         for ax, (key, name) in zip(axes, curves):
@@ -72,9 +73,8 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
             if key in values and values[key] is not None and np.isfinite(values[key]):
                 ax.axhline(values[key], linestyle="--", linewidth=1.2, color=styles.get(label.split(" ")[0]), label=label)
     axes[0].legend(fontsize=8)
-    dirs_all = [d for v in runs.values() for d in ([v] if isinstance(v, Path) else v)]
-    presets = sorted({_config_value(d, "preset") for d in dirs_all} - {None})
-    seeds = max((len([v] if isinstance(v, Path) else list(v)) for v in runs.values()), default=0)
+    presets = sorted({r.preset for v in runs.values() for r in v} - {""})
+    seeds = max((len(v) for v in runs.values()), default=0)
     context = f"preset {', '.join(presets)}, {seeds} seed{'s' if seeds != 1 else ''}" if presets else ""
     if title or context:
         fig.suptitle(" — ".join(x for x in (title, context) if x), fontsize=11)
@@ -85,7 +85,7 @@ def plot_learning_curves(runs: Mapping[str, Path | list[Path]], out_png: Path, t
     return out_png
 
 
-def plot_pred_error(runs: Mapping[str, Path | list[Path]], out_png: Path, title: str = "") -> Path | None:
+def plot_pred_error(runs: Mapping[str, Path | Run | list[Path | Run]], out_png: Path, title: str = "") -> Path | None:
     """Appendix E.1's figure: the one-step prediction error on the test-split evaluation episodes
     (``pred_error_test``, raw observation units²) per iteration, one line per method, mean ± std over seeds
     (shaded), log y. None (nothing written) when no run has the metric (reference agents only)."""
@@ -97,7 +97,7 @@ def plot_pred_error(runs: Mapping[str, Path | list[Path]], out_png: Path, title:
 
     curves = {}
     for label, dirs in runs.items():
-        dirs = [dirs] if isinstance(dirs, Path) else list(dirs)
+        dirs = as_runs(dirs)
         y = _curves(dirs, "pred_error_test")
         if np.isfinite(y).any():
             curves[label] = (len(dirs), y)
@@ -133,8 +133,8 @@ def group_figures(group: Mapping[str, Any], stem: Path, env: str) -> list[str]:
     """The figures of a group with methods (``<stem>_learning_curves.png``, ``<stem>_ppo_learning_curves.png``,
     ``<stem>_pred_error.png``) and the markdown lines that show them."""
     md: list[str] = []
-    methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if not e["ppo"]}
-    ppo_methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if e["ppo"]}
+    methods = {e["label"]: e["members"] for e in group["methods"].values() if not e["ppo"]}
+    ppo_methods = {e["label"]: e["members"] for e in group["methods"].values() if e["ppo"]}
     if methods:
         png = plot_learning_curves(methods, Path(f"{stem}_learning_curves.png"), title=env,
                                    baselines=baseline_lines(group))

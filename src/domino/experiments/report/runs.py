@@ -4,7 +4,6 @@ groups them into tables."""
 
 from __future__ import annotations
 
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -91,11 +90,17 @@ def _fmt_value(v: Any) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
+def load_runs(source: Path | str | Iterable[Path | str], max_env_steps: int | None = None) -> list[Run]:
     """Run directories (with at least one metrics line) under a folder (any depth), or the given run directories.
     A sweep variant's run is a row named after the variant (``domino-N2`` of an N sweep, even where N = 2 is its
     preset's default), unless its config is another preset's plain run of its method (``C.preset_of``: a preset
-    that names the variant came later): then it is that method's row at that preset."""
+    that names the variant came later): then it is that method's row at that preset.
+
+    ``max_env_steps``: every run cut to the iterations that end at or before that many env steps collected (the
+    reference rows collect none), so rows of different lengths are scored at one budget. A cut run is the run
+    with that many iterations (the loop's number of iterations changes nothing else it does): its ``config``
+    says so, and a longer sweep variant cut to a preset's length is that preset's plain run. A run with no
+    iteration within the budget is left out."""
     if isinstance(source, (str, Path)):
         dirs = [p.parent for p in sorted(Path(source).rglob("config.yaml"))]
     else:
@@ -103,9 +108,13 @@ def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
     runs = []
     for run in dirs:
         records = read_metrics(run)
+        if max_env_steps is not None:
+            records = [r for r in records if (r.get("env_steps") or 0) <= max_env_steps]
         if not records or not (run / "config.yaml").exists():
             continue
         cfg = yaml.safe_load((run / "config.yaml").read_text())
+        if max_env_steps is not None and cfg.get("kind") != "ppo" and len(records) < int(cfg.get("iterations", 0)):
+            cfg = {**cfg, "iterations": len(records)}
         method, preset = cfg["method"], str(cfg.get("preset", ""))
         if (run / "variant.yaml").exists():  # a sweep config's variant (sweep.Variant): a row of its own ...
             same = _plain_preset(cfg)
@@ -117,6 +126,12 @@ def load_runs(source: Path | str | Iterable[Path | str]) -> list[Run]:
     return sorted(runs, key=lambda r: (r.env, r.method, r.seed, str(r.path)))
 
 
+def as_runs(runs: Path | Run | Iterable[Path | Run]) -> list[Run]:
+    """Run records for run directories (read from disk) or the records themselves (as loaded, cuts kept)."""
+    items = [runs] if isinstance(runs, (Path, Run)) else list(runs)
+    return [r if isinstance(r, Run) else load_runs([r])[0] for r in items]
+
+
 def _plain_preset(cfg: Mapping[str, Any]) -> str | None:
     """``C.preset_of`` for a config.yaml mapping (None where this install cannot read it)."""
     try:
@@ -125,17 +140,9 @@ def _plain_preset(cfg: Mapping[str, Any]) -> str | None:
         return None
 
 
-def find_runs(root: Path) -> dict[tuple[str, str], list[Path]]:
-    """Run directories under ``root`` (any depth) grouped by (env, method), each list sorted by seed."""
-    groups: dict[tuple[str, str], list[Path]] = defaultdict(list)
-    for r in load_runs(root):
-        groups[(r.env, r.method)].append(r.path)
-    return dict(sorted(groups.items()))
-
-
-def _curves(runs: list[Path], key: str) -> np.ndarray:
+def _curves(runs: list[Run], key: str) -> np.ndarray:
     """[seeds, iterations] of ``key`` (``None`` -> NaN), cut to the iterations every run has."""
-    series = [[r.get(key) for r in read_metrics(d)] for d in runs]
+    series = [[r.get(key) for r in run.records] for run in runs]
     n = min(len(s) for s in series)
     return np.asarray([[np.nan if v is None else v for v in s[:n]] for s in series], dtype=float)
 
@@ -150,20 +157,3 @@ def _last_values(last: list[dict], key: str, sub: str | None = None) -> list[flo
         if isinstance(v, (int, float)) and np.isfinite(v):
             out.append(float(v))
     return out
-
-
-def _config_value(run_dir: Path, key: str):
-    """A top-level value of a run directory's config.yaml, or None if unreadable."""
-    try:
-        return yaml.safe_load((Path(run_dir) / "config.yaml").read_text()).get(key)
-    except Exception:  # noqa: BLE001 - a label only
-        return None
-
-
-def _eval_length(run_dir: Path) -> int | None:
-    """Evaluation episode length (steps) of a run directory's config, or None if unreadable."""
-    try:
-        cfg = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
-        return C.episode_length(cfg["eval"]["episode_length"], cfg["env"])
-    except Exception:  # noqa: BLE001 - a label only
-        return None

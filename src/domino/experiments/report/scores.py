@@ -54,6 +54,7 @@ def _baseline_entry(runs: list[Run], ceiling: str = "mean") -> dict | None:
     entry = {
         "seeds": [r.seed for r in runs],
         "runs": [str(r.path) for r in runs],
+        "members": runs,
         "presets": sorted({r.preset for r in runs}),
         "test_return": _mean_std(_num(rec["test_return"]) for rec in last),
         "train_return": _mean_std(_num(rec.get("train_return")) for rec in last),
@@ -121,6 +122,7 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
         "privileged": method_label(method).endswith("(privileged)"),
         "seeds": [r.seed for r in runs],
         "runs": [str(r.path) for r in runs],
+        "members": [replace(r, records=r.records[:n_it]) for r in runs],  # as scored: the iterations all seeds have
         "presets": sorted({r.preset for r in runs}),
         "iteration": int(recs[0].get("iteration", n_it - 1)),
         "test_return": _mean_std(_num(rec["test_return"]) for rec in recs),
@@ -175,7 +177,8 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
 
 
 def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOOTSTRAP_REPS, seed: int = 0,
-                      out_root: Path | str | None | bool = True, ceiling: str = "mean") -> dict[str, list[dict]]:
+                      out_root: Path | str | None | bool = True, ceiling: str = "mean",
+                      max_env_steps: int | None = None) -> dict[str, list[dict]]:
     """Every run under ``source`` (a folder, any depth, or a list of run directories), grouped by env and planner
     budget, with oracle/random reference rows and each method's normalised scores.
 
@@ -205,14 +208,18 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
     failed setting does not lower the ceiling below the learned agents (the oracle entry then has ``ceiling``
     "best", ``test_ceiling`` and the seed means beside the bests; see ``_baseline_entry``). The random floor
     is the seed mean either way.
+
+    ``max_env_steps``: score every run at the last iteration within that many env steps (``load_runs``), e.g. the
+    20k-step rows beside the 10k-step ones at 10k; entries' ``members`` are the runs as scored.
     """
     if ceiling not in CEILINGS:
         raise ValueError(f"ceiling must be one of {', '.join(CEILINGS)}, got {ceiling!r}")
     if out_root is True:
         out_root = Path(source) if isinstance(source, (str, Path)) else None
-    runs = load_runs(source)
+    runs = load_runs(source, max_env_steps)
     if not runs:
-        raise FileNotFoundError(f"no run directories with metrics under {str(source)!r}")
+        within = "" if max_env_steps is None else f" within {max_env_steps} env steps"
+        raise FileNotFoundError(f"no run directories with metrics{within} under {str(source)!r}")
     groups, ppo_runs, normalising = _partition(runs)
     out: dict[str, list[dict]] = defaultdict(list)
     for (env, budget), members in sorted(groups.items(), key=lambda kv: (kv[0][0], budget_text(kv[0][1]))):

@@ -5,14 +5,13 @@ returns per iteration, paired differences, learning vs budget, the loop's instru
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from domino.experiments.report.runs import BASELINE_METHODS, _config_value, _curves, _last_values
+from domino.experiments.report.runs import BASELINE_METHODS, Run, _curves, _last_values
 from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std
-from domino.runs import read_metrics
+from domino.runs import VISUALIZE_JSON
 
 
 def _pm(ms: tuple[float, float] | None) -> str:
@@ -101,25 +100,12 @@ def scores_markdown(group: Mapping[str, Any], iqm_first: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-def returns_table(runs: Mapping[str, Path]) -> str:
-    """Markdown: test return per confounder setting (rows) and run (columns), at each run's last iteration."""
-    last = {label: read_metrics(Path(d))[-1] for label, d in runs.items()}
-    settings = sorted({s for r in last.values() for s in r["test_return_by_setting"]})
-    head = "| setting | " + " | ".join(last) + " |\n|---|" + "---:|" * len(last) + "\n"
-    rows = "".join(
-        f"| {s} | " + " | ".join(f"{r['test_return_by_setting'].get(s, float('nan')):.1f}" for r in last.values()) + " |\n"
-        for s in settings
-    )
-    mean = "| **mean** | " + " | ".join(f"**{r['test_return']:.1f}**" for r in last.values()) + " |\n"
-    return head + rows + mean
-
-
 def _iteration_table(group: Mapping[str, Any]) -> list[str]:
     """Per-iteration test return of the learned methods (baselines have one iteration: they are the lines); the
     PPO rows in a table of their own (their iterations are evaluations, every ``eval.every_steps`` env steps)."""
     md: list[str] = []
     for ppo in (False, True):
-        methods = {e["label"]: [Path(p) for p in e["runs"]] for e in group["methods"].values() if e.get("ppo") == ppo}
+        methods = {e["label"]: e["members"] for e in group["methods"].values() if e.get("ppo") == ppo}
         if not methods:
             continue
         n_it = min(_curves(d, "test_return").shape[1] for d in methods.values())
@@ -234,9 +220,9 @@ def _instrument_table(group: Mapping[str, Any]) -> list[str]:
     for e in group["methods"].values():
         if e["ppo"]:
             continue
-        dirs = [Path(p) for p in e["runs"]]
-        h = (_config_value(dirs[0], "planner") or {}).get("horizon")
-        last = [records[-1] for records in map(read_metrics, dirs) if records]  # each metrics file read once
+        dirs = e["members"]
+        h = group["budget"].get("horizon")
+        last = [r.records[-1] for r in dirs]  # the iteration scored
         cells = [_last_values(last, "plan_imagined_return"), _last_values(last, "plan_real_return"),
                  _last_values(last, "test_plan_imagined_return"), _last_values(last, "test_plan_real_return"),
                  _last_values(last, "kstep_mse_reward_dims", "1"), _last_values(last, "kstep_mse_reward_dims", str(h)),
@@ -262,15 +248,14 @@ def _instrument_table(group: Mapping[str, Any]) -> list[str]:
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", *lines]
 
 
-VISUALIZE_JSON = Path("visualize") / "visualize.json"  # `domino visualize RUN`'s default output, inside the run
-
-
-def _visualized(run_dir: Path) -> dict[str, Any] | None:
-    """``domino visualize``'s numbers for a run directory (its default ``--out``), or None."""
+def _visualized(run: Run) -> dict[str, Any] | None:
+    """``domino visualize``'s numbers for a run (its default ``--out``) if they are of the run's iteration as
+    scored (a run cut to fewer iterations was visualised at another), else None."""
     try:
-        return json.loads((run_dir / VISUALIZE_JSON).read_text())
+        found = json.loads((run.path / VISUALIZE_JSON).read_text())
     except (OSError, ValueError):
         return None
+    return found if found.get("iteration") == run.records[-1].get("iteration", len(run.records) - 1) else None
 
 
 def _context_table(group: Mapping[str, Any]) -> list[str]:
@@ -278,7 +263,7 @@ def _context_table(group: Mapping[str, Any]) -> list[str]:
     DCI disentanglement and completeness of the contexts c_i, and the whole context's probe R² per confounder."""
     lines, confounders = [], None
     for e in group["methods"].values():
-        found = [v for v in map(_visualized, map(Path, e["runs"])) if v is not None]
+        found = [v for v in map(_visualized, e["members"]) if v is not None]
         if not found:
             continue
         confounders = confounders or found[0]["probe"]["confounders"]
