@@ -188,6 +188,11 @@ def test_cli_end_to_end_on_pendulum(tmp_path):
     assert (out / "modelbench.png").stat().st_size > 1000
     md = (out / "modelbench.md").read_text()
     assert "| tmcl |" in md and "30-step test" in md and md.strip() in res.stdout
+    window = payload["history_probe"]  # fit on the 4 train episodes, scored on the 2 held-out ones
+    assert window["confounders"] == ["length", "mass"] and window["history"] == 10
+    assert window["delta_action"]["windows"] == [4 * 30, 2 * 30] and window["state_delta_action"]["features"] == 70
+    assert all(r2 <= 1.0 for k in ("delta_action", "state_delta_action") for r2 in window[k]["ridge"] + window[k]["mlp"])
+    assert "| (Δs, a): the encoder's input | 40 |" in md
     assert len(list((tmp_path / "cache").glob("pendulum-m-l-*/train/episode_*.npz"))) == 4
 
 

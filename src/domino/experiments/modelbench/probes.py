@@ -166,3 +166,128 @@ def centroid_accuracy(x: np.ndarray, env: np.ndarray) -> tuple[float, float]:
     cent = np.stack([x[first & (env == v)].mean(0) for v in envs])
     dist = ((x[~first][:, None, :] - cent[None]) ** 2).sum(-1)
     return float((envs[dist.argmin(1)] == env[~first]).mean()), 1.0 / len(envs)
+
+
+HISTORY_INPUTS = ("delta_action", "state_delta_action")  # what a window holds: the encoder's (Δs, a), or with s
+
+
+def history_windows(stores: Sequence[TrajectoryStore], history: int, inputs: str = "delta_action"
+                    ) -> dict[str, np.ndarray]:
+    """Every full history window (t ≥ ``history``) of the stores, flattened as the encoder reads it: the
+    ``history`` pairs (Δs_k, a_k) before t (``inputs="state_delta_action"``: (s_k, Δs_k, a_k)), [W, F]; with the
+    episode id [W] (unique over the stores), the probe's fit half [W] (``probe_split``) and the confounders
+    [W, k] (sorted names)."""
+    if inputs not in HISTORY_INPUTS:
+        raise ValueError(f"inputs must be one of {', '.join(HISTORY_INPUTS)}, got {inputs!r}")
+    x, epi, fit, conf = [], [], [], []
+    n_ep = 0
+    for store in stores:
+        half = probe_split(store)
+        for e, ep in enumerate(store.episodes):
+            steps = [ep.obs[1:] - ep.obs[:-1], ep.act]
+            if inputs == "state_delta_action":
+                steps.insert(0, ep.obs[:-1])
+            pairs = np.concatenate(steps, 1)  # [T, F / history]
+            T = len(pairs)
+            if T <= history:
+                continue
+            idx = np.arange(history, T)[:, None] - history + np.arange(history)  # [W_e, history]
+            x.append(pairs[idx].reshape(len(idx), -1))
+            epi.append(np.full(len(idx), n_ep + e))
+            fit.append(np.full(len(idx), half[e]))
+            conf.append(np.repeat(confounder_vector(ep.confounders)[None], len(idx), 0))
+        n_ep += len(store)
+    if not x:
+        raise ValueError(f"no episode is longer than the history ({history} steps)")
+    return {"x": np.concatenate(x).astype(np.float64), "episode": np.concatenate(epi), "fit": np.concatenate(fit),
+            "confounders": np.concatenate(conf).astype(np.float64)}
+
+
+def mlp_r2(x_fit: np.ndarray, y_fit: np.ndarray, x_score: np.ndarray, y_score: np.ndarray, groups_fit: np.ndarray,
+           hidden: tuple[int, ...] = (256, 128, 64), max_epochs: int = 40, seed: int = 0) -> tuple[np.ndarray, list[int]]:
+    """(R² [k] on (x_score, y_score), epochs kept [k]) of MLPs (ReLU, the encoder's trunk), one per target column
+    of y, regressing it on x: Adam (lr 1e-3, batch 256, weight decay 1e-4) on the standardised fit rows of 3 in
+    4 of the ``groups_fit`` episodes, the weights of the epoch (0 … ``max_epochs``) with the lowest error on the
+    4th kept (early stopping on held-out episodes, so memorising episodes does not pay): what a supervised
+    encoder of this width can read from x about each target."""
+    mu, sd = x_fit.mean(0), np.where(x_fit.std(0) > 1e-8, x_fit.std(0), 1.0)
+    X = torch.as_tensor((x_fit - mu) / sd, dtype=torch.float32)
+    XS = torch.as_tensor((x_score - mu) / sd, dtype=torch.float32)
+    val = torch.as_tensor(np.isin(groups_fit, np.unique(groups_fit)[3::4]))
+    if not val.any() or val.all():
+        raise ValueError("the MLP probe needs at least 4 fit episodes (3 to train on, 1 to stop on)")
+    r2, kept = [], []
+    for j in range(y_fit.shape[1]):
+        g = torch.Generator().manual_seed(seed + j)
+        ym, ys = y_fit[:, j].mean(), max(float(y_fit[:, j].std()), 1e-12)
+        Y = torch.as_tensor((y_fit[:, j : j + 1] - ym) / ys, dtype=torch.float32)
+        net = _mlp(X.shape[1], hidden, g)
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3, weight_decay=1e-4)
+        xt, yt, xv, yv = X[~val], Y[~val], X[val], Y[val]
+        with torch.no_grad():
+            best, best_epoch = float(torch.nn.functional.mse_loss(net(xv), yv)), 0
+            state = {k: v.clone() for k, v in net.state_dict().items()}
+        for epoch in range(1, max_epochs + 1):
+            for rows in torch.randperm(len(xt), generator=g).split(256):
+                opt.zero_grad()
+                torch.nn.functional.mse_loss(net(xt[rows]), yt[rows]).backward()
+                opt.step()
+            with torch.no_grad():
+                if (err := float(torch.nn.functional.mse_loss(net(xv), yv))) < best:
+                    best, best_epoch, state = err, epoch, {k: v.clone() for k, v in net.state_dict().items()}
+        net.load_state_dict(state)
+        with torch.no_grad():
+            pred = net(XS)[:, 0].double().numpy() * ys + ym
+        r2.append(_r2(y_score[:, j], pred))
+        kept.append(best_epoch)
+    return np.array(r2), kept
+
+
+def _mlp(in_dim: int, hidden: tuple[int, ...], generator: torch.Generator) -> torch.nn.Sequential:
+    """ReLU MLP in_dim -> hidden -> 1 with PyTorch's default init bounds drawn from ``generator`` (the global RNG
+    is not touched)."""
+    layers: list[torch.nn.Module] = []
+    width = in_dim
+    for h in hidden:
+        layers += [torch.nn.Linear(width, h), torch.nn.ReLU()]
+        width = h
+    net = torch.nn.Sequential(*layers, torch.nn.Linear(width, 1))
+    with torch.no_grad():
+        for layer in net:
+            if isinstance(layer, torch.nn.Linear):
+                bound = 1.0 / np.sqrt(layer.in_features)
+                layer.weight.uniform_(-bound, bound, generator=generator)
+                layer.bias.uniform_(-bound, bound, generator=generator)
+    return net
+
+
+def history_probe(stores: Sequence[TrajectoryStore], history: int, score: Sequence[TrajectoryStore] | None = None,
+                  seed: int = 0) -> dict[str, Any]:
+    """How much of the confounders a history window holds, before any model is trained: per window input
+    (``HISTORY_INPUTS``: the encoder's (Δs, a), or with the states) the R² of regressions of the confounders (log
+    where every value is > 0) on the flattened window, ridge (linear; strength by grouped CV) and a supervised
+    MLP (``mlp_r2``), fitted on ``stores`` and scored on ``score`` (None: the stores' episodes halved by
+    ``probe_split``). A context inferred from such a window cannot carry more: R² ≤ 0 here means the
+    confounders are not identifiable from these windows (with this much data). With fewer than 4 fit episodes
+    the MLP's R² are NaN."""
+    names = sorted(stores[0].episodes[0].confounders)
+    values = np.array([confounder_vector(e.confounders) for s in (*stores, *(score or ())) for e in s.episodes])
+    log = bool((values > 0).all())
+    out: dict[str, Any] = {"history": history, "confounders": names, "target": "log" if log else "raw"}
+    for inputs in HISTORY_INPUTS:
+        if score is None:
+            d = history_windows(stores, history, inputs)
+            fit = d["fit"].astype(bool)
+            fit_d = {k: v[fit] for k, v in d.items()}
+            score_d = {k: v[~fit] for k, v in d.items()}
+        else:
+            fit_d, score_d = history_windows(stores, history, inputs), history_windows(score, history, inputs)
+        y_fit, y_score = ((np.log(v["confounders"]) if log else v["confounders"]) for v in (fit_d, score_d))
+        if len(np.unique(fit_d["episode"])) >= 4:
+            mlp, epochs = mlp_r2(fit_d["x"], y_fit, score_d["x"], y_score, fit_d["episode"], seed=seed)
+        else:  # too few episodes to train on some and stop on another
+            mlp, epochs = np.full(y_fit.shape[1], np.nan), None
+        out[inputs] = {"ridge": ridge_r2(fit_d["x"], y_fit, score_d["x"], y_score, fit_d["episode"]).tolist(),
+                       "mlp": mlp.tolist(), "mlp_epochs": epochs, "features": int(fit_d["x"].shape[1]),
+                       "windows": [int(len(y_fit)), int(len(y_score))]}
+    return out

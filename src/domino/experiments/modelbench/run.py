@@ -22,7 +22,7 @@ from domino.envs import env_info
 from domino.experiments.modelbench.data import DATA_VERSION, DataSpec, load_or_generate, run_buffer, split_by_setting
 from domino.experiments.modelbench.gradients import encoder_grad_norms
 from domino.experiments.modelbench.metrics import KS, evaluate_model, mean_metrics
-from domino.experiments.modelbench.probes import probe_scores
+from domino.experiments.modelbench.probes import history_probe, probe_scores
 from domino.experiments.modelbench.summary import summarise, write_outputs
 from domino.methods import METHODS
 from domino.training.build import make_trainer
@@ -178,6 +178,10 @@ def run_modelbench(
     log(f"modelbench: {alias}, methods {', '.join(methods)}, seeds {list(seeds)}, preset {preset}, "
         f"epochs {any_cfg.model.epochs} in {calls} train() call(s), train data {n_train} episodes "
         f"({'run buffer ' + str(buffer) if data is not None else root}), {jobs} process(es) x 1 thread")
+    history = max(int(c.model.history) for c in configs.values())  # the data's own probe first: seconds, no model
+    fit_store = TrajectoryStore.load(train_dir)  # what the models train on: the run's buffer with --data
+    window = history_probe([fit_store], history, score=None if data is not None else [stores["heldout"]])
+    window["fit"] = "halves of the run's buffer" if data is not None else "the train data, scored on the held-out episodes"
     args = _job_args(configs, train_dir, root, calls, ks, stride)
     data_id = spec.key() if data is None else f"{Path(train_dir).resolve()}:{n_train}"
     results, reused = _run_jobs(args, out, data_id, reuse, jobs, ks, log)
@@ -193,7 +197,7 @@ def run_modelbench(
                                      f"a_t = {spec.rho} a_(t-1) + sqrt(1-{spec.rho}^2) {spec.sigma} eps, clipped"},
         "model": {m: C.to_dict(configs[(m, seeds[0])])["model"] for m in methods},
         "wall_s": time.perf_counter() - t_start, "jobs": jobs, "reused": reused,
-        "summary": summary, "runs": results,
+        "summary": summary, "history_probe": window, "runs": results,
     }
     write_outputs(payload, out)
     payload["out"] = str(out)

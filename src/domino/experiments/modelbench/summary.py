@@ -91,6 +91,7 @@ def markdown(payload: dict[str, Any]) -> str:
     lines += _setting_table(S, methods)
     lines += _grad_table(S, methods)
     lines += _probe_table(S, methods)
+    lines += _history_probe_table(payload.get("history_probe"))
     return "\n".join(lines) + "\n"
 
 
@@ -194,6 +195,24 @@ def _probe_table(S: dict[str, Any], methods: list[str]) -> list[str]:
             for i, name in enumerate(r["probe_rows"]):
                 vals = list(r["probe_r2_raw_mean"][i]) + (list(r["probe_r2_log_mean"][i]) if has_log else [])
                 lines.append(f"| {m if i == 0 else ''} | {name} | " + " | ".join(_fmt(v, 3) for v in vals) + " |")
+    return lines
+
+
+def _history_probe_table(probe: dict[str, Any] | None) -> list[str]:
+    """What the history windows hold about the confounders before any model (``probes.history_probe``)."""
+    if not probe:
+        return []
+    conf, target = probe["confounders"], probe["target"]
+    lines = ["", f"What a history window holds (`history_probe`, before any model): R² of each {target} confounder from "
+             f"the flattened window of the {probe['history']} steps before t, ridge / a supervised MLP (the encoder's "
+             f"256-128-64 trunk, early stopping on held-out episodes), fit on {probe['fit']}. A context inferred from "
+             "the encoder's window cannot carry more than its row; R² ≤ 0: not identifiable from these windows:", "",
+             "| window | features | " + " | ".join(f"{c}: ridge / MLP" for c in conf) + " |",
+             "|---|---:|" + "---:|" * len(conf)]
+    for inputs, name in (("delta_action", "(Δs, a): the encoder's input"), ("state_delta_action", "(s, Δs, a)")):
+        r = probe[inputs]
+        lines.append(f"| {name} | {r['features']} | "
+                     + " | ".join(f"{_fmt(a, 2)} / {_fmt(b, 2)}" for a, b in zip(r["ridge"], r["mlp"])) + " |")
     return lines
 
 
