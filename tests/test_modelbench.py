@@ -193,6 +193,9 @@ def test_cli_end_to_end_on_pendulum(tmp_path):
     assert window["delta_action"]["windows"] == [4 * 30, 2 * 30] and window["state_delta_action"]["features"] == 70
     assert all(r2 <= 1.0 for k in ("delta_action", "state_delta_action") for r2 in window[k]["ridge"] + window[k]["mlp"])
     assert "| (Δs, a): the encoder's input | 40 |" in md
+    effect = payload["confounder_effect"]
+    assert effect["range"] == {"mass": [0.75, 1.25], "length": [0.75, 1.25]} and min(effect["effect"].values()) > 0
+    assert "How much each confounder changes one step" in md and "× the step)" in md
     assert len(list((tmp_path / "cache").glob("pendulum-m-l-*/train/episode_*.npz"))) == 4
 
 

@@ -46,11 +46,21 @@ def _out_dir(value: Optional[str], flag: str = "--out") -> Optional[Path]:
 
 
 @app.command()
-def envs(as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")) -> None:
+def envs(
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    effect: bool = typer.Option(False, "--effect", help="Also measure how much each confounder changes one step: the "
+                                "mean squared difference of s' between the ends of its train range from the same "
+                                "state and action (400 random-action steps per env, a few seconds)."),
+) -> None:
     """List every env: id, obs/action dims, step limit, confounders and their train/test sets."""
     from domino.envs.registry import describe_all
 
     rows = describe_all()
+    if effect:
+        from domino.envs.sensitivity import confounder_effect
+
+        for r in rows:
+            r["effect"] = confounder_effect(r["id"])
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
@@ -58,12 +68,17 @@ def envs(as_json: bool = typer.Option(False, "--json", help="Print JSON instead 
     from rich.table import Table
 
     splits = list(dict.fromkeys(s for r in rows for s in r["splits"]))  # every split of every env
-    table = Table("id (alias)", "obs", "act", "steps", "confounder", *splits)
+    extra = ["one-step effect (× the step)"] if effect else []
+    table = Table("id (alias)", "obs", "act", "steps", "confounder", *splits, *extra)
     for r in rows:
         for i, name in enumerate(r["confounders"]):
             fmt = lambda vals: ", ".join(f"{v:g}" for v in vals)  # noqa: E731
             head = (f"{r['id']} ({r['alias']})", str(r["obs_dim"]), str(r["act_dim"]), str(r["max_episode_steps"])) if i == 0 else ("",) * 4
-            table.add_row(*head, name, *(fmt(r["splits"][sp][name]) if sp in r["splits"] else "" for sp in splits))
+            cells = [fmt(r["splits"][sp][name]) if sp in r["splits"] else "" for sp in splits]
+            if effect:
+                e = r["effect"]
+                cells.append(f"{e['effect'][name]:.3g} ({e['effect'][name] / e['mean_sq_delta']:.2g})")
+            table.add_row(*head, name, *cells)
     Console(width=None if sys.stdout.isatty() else 200).print(table)
 
 

@@ -19,6 +19,7 @@ from domino import config as C
 from domino.config import closest
 from domino.data.store import TrajectoryStore
 from domino.envs import env_info
+from domino.envs.sensitivity import confounder_effect
 from domino.experiments.modelbench.data import DATA_VERSION, DataSpec, load_or_generate, run_buffer, split_by_setting
 from domino.experiments.modelbench.gradients import encoder_grad_norms
 from domino.experiments.modelbench.metrics import KS, evaluate_model, mean_metrics
@@ -182,6 +183,7 @@ def run_modelbench(
     fit_store = TrajectoryStore.load(train_dir)  # what the models train on: the run's buffer with --data
     window = history_probe([fit_store], history, score=None if data is not None else [stores["heldout"]])
     window["fit"] = "halves of the run's buffer" if data is not None else "the train data, scored on the held-out episodes"
+    effect = confounder_effect(env_id)  # how much each confounder changes one step (no model)
     args = _job_args(configs, train_dir, root, calls, ks, stride)
     data_id = spec.key() if data is None else f"{Path(train_dir).resolve()}:{n_train}"
     results, reused = _run_jobs(args, out, data_id, reuse, jobs, ks, log)
@@ -197,7 +199,7 @@ def run_modelbench(
                                      f"a_t = {spec.rho} a_(t-1) + sqrt(1-{spec.rho}^2) {spec.sigma} eps, clipped"},
         "model": {m: C.to_dict(configs[(m, seeds[0])])["model"] for m in methods},
         "wall_s": time.perf_counter() - t_start, "jobs": jobs, "reused": reused,
-        "summary": summary, "history_probe": window, "runs": results,
+        "summary": summary, "history_probe": window, "confounder_effect": effect, "runs": results,
     }
     write_outputs(payload, out)
     payload["out"] = str(out)

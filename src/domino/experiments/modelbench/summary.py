@@ -91,6 +91,7 @@ def markdown(payload: dict[str, Any]) -> str:
     lines += _setting_table(S, methods)
     lines += _grad_table(S, methods)
     lines += _probe_table(S, methods)
+    lines += _effect_line(payload.get("confounder_effect"), S, methods)
     lines += _history_probe_table(payload.get("history_probe"))
     return "\n".join(lines) + "\n"
 
@@ -196,6 +197,22 @@ def _probe_table(S: dict[str, Any], methods: list[str]) -> list[str]:
                 vals = list(r["probe_r2_raw_mean"][i]) + (list(r["probe_r2_log_mean"][i]) if has_log else [])
                 lines.append(f"| {m if i == 0 else ''} | {name} | " + " | ".join(_fmt(v, 3) for v in vals) + " |")
     return lines
+
+
+def _effect_line(effect: dict[str, Any] | None, S: dict[str, Any], methods: list[str]) -> list[str]:
+    """How much each confounder changes one env step (``domino.envs.sensitivity``), beside the models' errors."""
+    if not effect:
+        return []
+    errors = {m: S[m]["one_step_train"][0] for m in methods if "one_step_train" in S[m] and m != ORACLE_METHOD}
+    ref = ("; the learned models' one-step error on the train settings: "
+           + ", ".join(f"{m} {_fmt(v, 3)}" for m, v in errors.items())) if errors else ""
+    parts = ", ".join(f"{name} {lo:g} → {hi:g}: {_fmt(effect['effect'][name], 3)} "
+                      f"({_fmt(effect['effect'][name] / effect['mean_sq_delta'], 2)} × the step)"
+                      for name, (lo, hi) in effect["range"].items())
+    return ["", f"How much each confounder changes one step (`domino.envs.sensitivity`, {effect['steps']} random-action "
+            f"steps, the others at their train-range middle): the mean squared difference of s' between the two ends "
+            f"of its train range from the same state and action, {parts}; the mean squared step Δs is "
+            f"{_fmt(effect['mean_sq_delta'], 3)}{ref}. An effect far below a model's error cannot be seen one step ahead."]
 
 
 def _history_probe_table(probe: dict[str, Any] | None) -> list[str]:
