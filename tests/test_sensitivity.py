@@ -80,3 +80,19 @@ def test_cli_envs_effect_lists_every_confounder_of_every_env() -> None:
     assert all(v > 0 for r in rows for v in r["effect"]["effect"].values())
     table = CliRunner().invoke(app, ["envs", "--effect"])
     assert table.exit_code == 0 and "one-step effect" in table.stdout
+
+
+def test_the_test_split_moves_each_confounder_across_its_out_of_range_values() -> None:
+    """Pendulum's test values 0.5 … 1.5 from the train middle 1.0: against the closed form as above, and larger
+    than the train range's effect (0.75 … 1.25)."""
+    res = confounder_effect("pendulum-m-l", steps=60, episode_length=30, seed=3, split="test")
+    assert res["range"] == {"mass": [0.5, 1.5], "length": [0.5, 1.5]} and res["middle"] == {"mass": 1.0, "length": 1.0}
+    states, actions, _ = _replay(PendulumEnv(fixed={"mass": 1.0, "length": 1.0}), 60, 30, 3)
+    ends = [pendulum_obs(pendulum_dynamics(s, PENDULUM_MAX_TORQUE * float(a[0]), 1.0, v))
+            for s, a in zip(states, actions) for v in (0.5, 1.5)]
+    expected = np.mean([np.mean((hi - lo) ** 2) for lo, hi in zip(ends[0::2], ends[1::2])])
+    assert res["effect"]["length"] == pytest.approx(float(expected), rel=1e-5)
+    train = confounder_effect("pendulum-m-l", steps=60, episode_length=30, seed=3)
+    assert all(res["effect"][k] > train["effect"][k] for k in ("mass", "length"))
+    with pytest.raises(ValueError, match="unknown split 'nope'"):
+        confounder_effect("pendulum-m-l", split="nope")

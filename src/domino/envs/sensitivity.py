@@ -34,21 +34,26 @@ def _restore(env, state: Any) -> None:
         env.state = state.copy()
 
 
-def confounder_effect(env_id: str, steps: int = 400, episode_length: int = 100, seed: int = 0) -> dict[str, Any]:
+def confounder_effect(env_id: str, steps: int = 400, episode_length: int = 100, seed: int = 0,
+                      split: str = "train") -> dict[str, Any]:
     """Per confounder, the mean squared difference (mean over steps and dims, raw observation units) of the next
-    observation between the low and high end of its train range, from the same state and action: ``steps``
+    observation between the low and high end of its values in ``split`` (``test``: the out-of-range values),
+    from the same state and action: ``steps``
     uniform-random actions from resets every ``episode_length`` steps in the env at the train-range middle of
     every confounder (and after a terminating step); each (state, action) replayed in a copy of the env with one
     confounder moved to its
     train minimum and in one with it at its maximum. Also the mean squared step Δs at the middle (the scale of
     what a model predicts). Deterministic for a seed."""
     info = env_info(env_id)
-    train = env_class(info.id).space.splits["train"]
+    splits = env_class(info.id).space.splits
+    if split not in splits:
+        raise ValueError(f"unknown split {split!r} of {info.id}; valid splits: {', '.join(splits)}")
+    train, ends = splits["train"], splits[split]
     middle = {name: _middle(values) for name, values in train.items()}
     env = env_class(info.id)(split="train", fixed=middle)
     rng = np.random.default_rng(seed)
     variants = {}
-    for name, values in train.items():
+    for name, values in ends.items():
         for end, value in (("low", min(values)), ("high", max(values))):
             twin = copy.deepcopy(env)
             twin._apply_confounders({**middle, name: float(value)})  # before any state is set: mj_setConst may use data
@@ -69,7 +74,7 @@ def confounder_effect(env_id: str, steps: int = 400, episode_length: int = 100, 
         for name in train:
             diffs[name].append(np.mean((np.asarray(nxt[(name, "high")], np.float64) - nxt[(name, "low")]) ** 2))
         obs = env.reset(seed=seed + t)[0] if terminated else new_obs
-    return {"env": info.id, "steps": steps, "middle": middle,
-            "range": {name: [float(min(v)), float(max(v))] for name, v in train.items()},
+    return {"env": info.id, "steps": steps, "split": split, "middle": middle,
+            "range": {name: [float(min(v)), float(max(v))] for name, v in ends.items()},
             "mean_sq_delta": float(np.mean(sq_delta)),
             "effect": {name: float(np.mean(d)) for name, d in diffs.items()}}
