@@ -279,7 +279,7 @@ def _context_table(group: Mapping[str, Any]) -> list[str]:
     return ["\nWhat the contexts encode (`domino visualize RUN`, mean over the runs that have it): DCI "
             "disentanglement and completeness of the contexts c_i from their probe R² (Eastwood & Williams 2018), "
             "and the whole context's probe R² per confounder (ridge on held-out episodes; 1 = decoded exactly):\n",
-            f"| method | runs | iteration | policy | disentanglement | completeness | "
+            "| method | runs | iteration | policy | disentanglement | completeness | "
             + " | ".join(f"R² {c}" for c in confounders) + " |",
             "|---|---:|---|---|---:|---:|" + "---:|" * len(confounders), *lines]
 
