@@ -239,7 +239,7 @@ def test_report_two_seeds_mean_std_by_hand(tmp_path):
     assert f"| {s1} | -100.0 ± 0.0 | -1100.0 ± 0.0 | -450.0 ± 150.0 (0.65) |" in lines
     assert f"| {s2} | -300.0 ± 0.0 | -1300.0 ± 0.0 | -650.0 ± 150.0 (0.65) |" in lines
     assert "| vanilla | 2 | -1050.0 ± 50.0 | -550.0 ± 150.0 |" in lines  # per iteration: (-1000, -1100), (-700, -400)
-    assert "One-step prediction error on test-split episodes (mean over seeds), last iteration: vanilla 0.15" in lines
+    assert "One-step prediction error on test-split episodes (mean over seeds), each row's last iteration: vanilla 0.15" in lines
 
 
 # ---- issue 11: what a newcomer trips over --------------------------------------------------------------------------

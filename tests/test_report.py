@@ -677,3 +677,14 @@ def test_a_cut_run_ignores_what_domino_visualize_wrote_at_another_iteration(root
         "probe": {"confounders": ["mass", "length"], "r2": [[0.9, 0.0], [0.1, 0.8], [0.9, 0.6]]}}))
     assert "What the contexts encode" in report(root, root / "out", reps=20)
     assert "What the contexts encode" not in report(root, root / "out2", reps=20, max_env_steps=150)
+
+
+def test_a_row_with_fewer_iterations_ends_early_in_the_iteration_table(tmp_path: Path) -> None:
+    """An unfinished row (1 iteration) beside a finished one (2) does not cut the finished row's columns."""
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
+    write_run(tmp_path, "vanilla", 0, [{S1: -900.0, S2: -900.0}, {S1: -500.0, S2: -700.0}], [-800.0, -600.0])
+    write_run(tmp_path, "tmcl", 0, [{S1: -800.0, S2: -800.0}], [-700.0])
+    lines = report(tmp_path, tmp_path / "out", reps=20).splitlines()
+    assert "| vanilla | 1 | -900.0 ± 0.0 | -600.0 ± 0.0 |" in lines and "| tmcl | 1 | -800.0 ± 0.0 |  |" in lines
+    assert any(line.endswith("each row's last iteration: tmcl 0.1, vanilla 0.05") for line in lines)

@@ -101,29 +101,32 @@ def scores_markdown(group: Mapping[str, Any], iqm_first: bool = False) -> str:
 
 
 def _iteration_table(group: Mapping[str, Any]) -> list[str]:
-    """Per-iteration test return of the learned methods (baselines have one iteration: they are the lines); the
-    PPO rows in a table of their own (their iterations are evaluations, every ``eval.every_steps`` env steps)."""
+    """Per-iteration test return of the learned methods (baselines have one iteration: they are the lines), each row
+    over the iterations all its seeds have (a row with fewer ends early); the PPO rows in a table of their own
+    (their iterations are evaluations, every ``eval.every_steps`` env steps)."""
     md: list[str] = []
     for ppo in (False, True):
         methods = {e["label"]: e["members"] for e in group["methods"].values() if e.get("ppo") == ppo}
         if not methods:
             continue
-        n_it = min(_curves(d, "test_return").shape[1] for d in methods.values())
+        curves = {label: _curves(runs, "test_return") for label, runs in methods.items()}
+        n_it = max(y.shape[1] for y in curves.values())
         head = ("PPO test-split return (mean ± std over seeds) per evaluation (every `eval.every_steps` env steps):\n"
                 if ppo else "Test-split return (mean ± std over seeds) per iteration:\n")
         md += [("\n" if md else "") + head,
                "| method | seeds | " + " | ".join(str(i) for i in range(n_it)) + " |",
                "|---|---:|" + "---:|" * n_it]
-        for label, dirs in methods.items():
-            y = _curves(dirs, "test_return")[:, :n_it]
-            md.append(f"| {label} | {len(dirs)} | " + " | ".join(f"{a:.1f} ± {s:.1f}" for a, s in zip(y.mean(0), y.std(0))) + " |")
+        for label, y in curves.items():
+            cells = [f"{a:.1f} ± {s:.1f}" for a, s in zip(y.mean(0), y.std(0))] + [""] * (n_it - y.shape[1])
+            md.append(f"| {label} | {len(methods[label])} | " + " | ".join(cells) + " |")
         if ppo:
             continue
         errs = []
-        for label, dirs in methods.items():
-            v = _curves(dirs, "pred_error_test")[:, n_it - 1]
+        for label, runs in methods.items():
+            v = _curves(runs, "pred_error_test")[:, -1]
             errs.append(f"{label} {np.nanmean(v):.4g}" if np.isfinite(v).any() else f"{label} n/a")
-        md.append("\nOne-step prediction error on test-split episodes (mean over seeds), last iteration: " + ", ".join(errs))
+        md.append("\nOne-step prediction error on test-split episodes (mean over seeds), each row's last iteration: "
+                  + ", ".join(errs))
     return md
 
 CONTEXT_BASE = "vanilla"  # the context-free row the paired differences are taken against
