@@ -28,6 +28,7 @@ def _physics(env) -> Any:
 
 
 def _restore(env, state: Any) -> None:
+    """Put ``_physics``'s state back (MuJoCo: ``set_state``, which runs ``mj_forward``)."""
     if isinstance(state, tuple):
         env.set_state(*state)
     else:
@@ -37,13 +38,11 @@ def _restore(env, state: Any) -> None:
 def confounder_effect(env_id: str, steps: int = 400, episode_length: int = 100, seed: int = 0,
                       split: str = "train") -> dict[str, Any]:
     """Per confounder, the mean squared difference (mean over steps and dims, raw observation units) of the next
-    observation between the low and high end of its values in ``split`` (``test``: the out-of-range values),
-    from the same state and action: ``steps``
-    uniform-random actions from resets every ``episode_length`` steps in the env at the train-range middle of
-    every confounder (and after a terminating step); each (state, action) replayed in a copy of the env with one
-    confounder moved to its
-    train minimum and in one with it at its maximum. Also the mean squared step Δs at the middle (the scale of
-    what a model predicts). Deterministic for a seed."""
+    observation between the low and the high end of its values in ``split`` (``test``: the out-of-range values),
+    from the same state and action. ``steps`` uniform-random actions from resets every ``episode_length`` steps
+    (and after a terminating step) in the env with every confounder at its train-range middle; each (state,
+    action) replayed in copies of the env with one confounder moved to either end. Also the mean squared step
+    Δs at the middle (the scale of what a model predicts). Deterministic for a seed."""
     info = env_info(env_id)
     splits = env_class(info.id).space.splits
     if split not in splits:

@@ -129,7 +129,13 @@ def load_runs(source: Path | str | Iterable[Path | str], max_env_steps: int | No
 def as_runs(runs: Path | Run | Iterable[Path | Run]) -> list[Run]:
     """Run records for run directories (read from disk) or the records themselves (as loaded, cuts kept)."""
     items = [runs] if isinstance(runs, (Path, Run)) else list(runs)
-    return [r if isinstance(r, Run) else load_runs([r])[0] for r in items]
+    out = []
+    for r in items:
+        loaded = [r] if isinstance(r, Run) else load_runs([r])
+        if not loaded:
+            raise FileNotFoundError(f"{str(r)!r} is not a run directory with metrics")
+        out += loaded
+    return out
 
 
 def _plain_preset(cfg: Mapping[str, Any]) -> str | None:

@@ -54,7 +54,6 @@ def _baseline_entry(runs: list[Run], ceiling: str = "mean") -> dict | None:
     entry = {
         "seeds": [r.seed for r in runs],
         "runs": [str(r.path) for r in runs],
-        "members": runs,
         "presets": sorted({r.preset for r in runs}),
         "test_return": _mean_std(_num(rec["test_return"]) for rec in last),
         "train_return": _mean_std(_num(rec.get("train_return")) for rec in last),
