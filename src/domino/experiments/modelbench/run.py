@@ -167,12 +167,9 @@ def run_modelbench(
                     episodes_per_setting=episodes_per_setting).validate()
     _check_budget(configs, spec, calls, ks)
     root, stores = load_or_generate(spec, cache_dir, log)
-    train_dir = root / "train"
-    if data is not None:
-        train_dir = buffer
-        n_train = len(TrajectoryStore.load(buffer))
-    else:
-        n_train = len(stores["train"])
+    train_dir = buffer if data is not None else root / "train"
+    fit_store = TrajectoryStore.load(buffer) if data is not None else stores["train"]  # what the models train on
+    n_train = len(fit_store)
     out = Path(out) if out is not None else Path("runs/modelbench") / alias
     jobs = max(1, min(jobs if jobs is not None else min(2, os.cpu_count() or 1), len(configs)))
     any_cfg = next(iter(configs.values()))
@@ -180,7 +177,6 @@ def run_modelbench(
         f"epochs {any_cfg.model.epochs} in {calls} train() call(s), train data {n_train} episodes "
         f"({'run buffer ' + str(buffer) if data is not None else root}), {jobs} process(es) x 1 thread")
     history = max(int(c.model.history) for c in configs.values())  # the data's own probe first: seconds, no model
-    fit_store = TrajectoryStore.load(train_dir)  # what the models train on: the run's buffer with --data
     window = history_probe([fit_store], history, score=None if data is not None else [stores["heldout"]])
     window["fit"] = "halves of the run's buffer" if data is not None else "the train data, scored on the held-out episodes"
     effect = confounder_effect(env_id)  # how much each confounder changes one step (no model)

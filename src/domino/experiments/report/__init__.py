@@ -31,6 +31,7 @@ from domino.experiments.report.runs import (
     load_runs,
     method_label,
     planner_budget,
+    run_dirs,
 )
 from domino.experiments.report.scores import normalised_scores, run_cost
 from domino.experiments.report.stats import (
@@ -60,7 +61,7 @@ def report(root: Path | str | list[Path | str], out: Path | None = None, reps: i
     many env steps (``load_runs``)."""
     roots = [Path(r) for r in ([root] if isinstance(root, (str, Path)) else root)]
     out = Path(out or roots[0])
-    source = roots[0] if len(roots) == 1 else [p.parent for r in roots for p in sorted(r.rglob("config.yaml"))]
+    source = roots[0] if len(roots) == 1 else [d for r in roots for d in run_dirs(r)]
     scores = normalised_scores(source, reps=reps, max_env_steps=max_env_steps)
     md = [f"# Results under {', '.join(f'`{r}`' for r in roots)}\n"]
     if max_env_steps is not None:

@@ -101,10 +101,7 @@ def load_runs(source: Path | str | Iterable[Path | str], max_env_steps: int | No
     with that many iterations (the loop's number of iterations changes nothing else it does): its ``config``
     says so, and a longer sweep variant cut to a preset's length is that preset's plain run. A run with no
     iteration within the budget is left out."""
-    if isinstance(source, (str, Path)):
-        dirs = [p.parent for p in sorted(Path(source).rglob("config.yaml"))]
-    else:
-        dirs = [Path(d) for d in source]
+    dirs = run_dirs(source) if isinstance(source, (str, Path)) else [Path(d) for d in source]
     runs = []
     for run in dirs:
         records = read_metrics(run)
@@ -124,6 +121,11 @@ def load_runs(source: Path | str | Iterable[Path | str], max_env_steps: int | No
                 preset = same
         runs.append(Run(run, cfg["env"], method, preset, int(cfg.get("seed", 0)), planner_budget(cfg), records, cfg))
     return sorted(runs, key=lambda r: (r.env, r.method, r.seed, str(r.path)))
+
+
+def run_dirs(root: Path | str) -> list[Path]:
+    """The run directories under a folder, any depth (every folder holding a config.yaml), sorted."""
+    return [p.parent for p in sorted(Path(root).rglob("config.yaml"))]
 
 
 def as_runs(runs: Path | Run | Iterable[Path | Run]) -> list[Run]:

@@ -223,9 +223,8 @@ def _instrument_table(group: Mapping[str, Any]) -> list[str]:
     for e in group["methods"].values():
         if e["ppo"]:
             continue
-        dirs = e["members"]
         h = group["budget"].get("horizon")
-        last = [r.records[-1] for r in dirs]  # the iteration scored
+        last = [r.records[-1] for r in e["members"]]  # the iteration scored
         cells = [_last_values(last, "plan_imagined_return"), _last_values(last, "plan_real_return"),
                  _last_values(last, "test_plan_imagined_return"), _last_values(last, "test_plan_real_return"),
                  _last_values(last, "kstep_mse_reward_dims", "1"), _last_values(last, "kstep_mse_reward_dims", str(h)),
@@ -234,7 +233,7 @@ def _instrument_table(group: Mapping[str, Any]) -> list[str]:
         if not any(cells[:7]):
             continue
         fmt = lambda v, d: f"{np.mean(v):.{d}f}" if v else "–"  # noqa: E731
-        lines.append(f"| {e['label']} | {len(dirs)} | {h} | " + " | ".join(
+        lines.append(f"| {e['label']} | {len(e['members'])} | {h} | " + " | ".join(
             [fmt(c, 2) for c in cells[:4]] + [f"{np.mean(c):.3g}" if c else "–" for c in cells[4:7]]
             + [fmt(c, 0) for c in cells[7:9]] + [fmt(c, 2) for c in cells[9:]]) + " |")
     if not lines:
