@@ -15,9 +15,11 @@ from domino import config as C
 from domino.experiments.report import (
     aggregate_iqm,
     aggregate_mean,
+    claim_verdict,
     iqm,
     load_runs,
     normalised_scores,
+    paired_interval,
     planner_budget,
     report,
     scores_markdown,
@@ -228,6 +230,21 @@ def test_bootstrap_ci_deterministic_contains_point_and_matches_the_normal_approx
     assert (hi - lo) / 2 == pytest.approx(half, rel=0.1) and (lo + hi) / 2 == pytest.approx(point, abs=0.2 * half)
     with pytest.raises(ValueError):
         stratified_bootstrap_ci(np.zeros(3))
+
+
+T_975 = {1: 12.706204736174698, 2: 4.302652729749464}  # Student t quantiles at 0.975 (1, 2 degrees of freedom)
+
+
+def test_paired_interval_is_the_student_t_interval_and_the_verdict_reads_it() -> None:
+    """[1, 2, 3]: mean 2, sample std 1 -> 2 ± t(0.975, 2) / sqrt(3); equal differences: zero width."""
+    half = T_975[2] / np.sqrt(3)
+    assert paired_interval([1.0, 2.0, 3.0]) == pytest.approx((2.0, 2.0 - half, 2.0 + half))
+    assert paired_interval([0.3, 0.3]) == pytest.approx((0.3, 0.3, 0.3))
+    assert paired_interval([-1.0, 1.0]) == pytest.approx((0.0, -T_975[1], T_975[1]))  # std sqrt(2), se 1
+    assert [claim_verdict(*b) for b in ((0.0, 1.0), (0.1, 1.0), (-2.0, -0.1), (-0.1, 0.1))] == [
+        "reproduced", "reproduced", "not reproduced", "not established"]
+    with pytest.raises(ValueError):
+        paired_interval([1.0])
 
 
 def test_load_runs_skips_dirs_without_metrics(root: Path) -> None:
@@ -451,7 +468,9 @@ def test_paired_differences_are_same_seed_differences_by_hand(root: Path) -> Non
     d = np.array([-500.0, 750.0])
     n = np.array([-0.5, 0.75])
     row = next(line for line in text.splitlines() if line.startswith("| domino − tmcl |"))
-    assert row == f"| domino − tmcl | 2 | {d.mean():.1f} ± {d.std():.1f} | {n.mean():.2f} ± {n.std():.2f} | 1/2 |"
+    half = T_975[1] * n.std(ddof=1) / np.sqrt(2)
+    interval = f"{n.mean():+.2f} [{n.mean() - half:+.2f}, {n.mean() + half:+.2f}]"
+    assert row == f"| domino − tmcl | 2 | {d.mean():.1f} ± {d.std():.1f} | {n.mean():.2f} ± {n.std():.2f} | {interval} | 1/2 |"
     # vanilla is at another budget (its own group, one seed): no "− vanilla" pairs in this one
     assert "− vanilla |" not in text
 
@@ -574,11 +593,13 @@ def test_learning_vs_budget_cells_use_the_seeds_that_reached_them(tmp_path: Path
 
 
 def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None:
-    """Normalised test scores (both settings alike) vanilla 0.5, 0.5; tmcl 0.7, 0.6; domino 0.4, 0.5 (seeds 0, 1):
-    DOMINO − T-MCL = −0.3, −0.1 (not reproduced), tmcl − vanilla = +0.2, +0.1, domino − vanilla = −0.1, 0."""
+    """Normalised test scores (both settings alike), seeds 0-2: vanilla 0.5, 0.5, 0.5; tmcl 0.7, 0.7, 0.8; domino
+    0.4, 0.5, 0.45. DOMINO − T-MCL = −0.3, −0.2, −0.35: its 95 % t interval lies below 0 (not reproduced); tmcl −
+    vanilla = +0.2, +0.2, +0.3 lies above 0; domino − vanilla = −0.1, 0, −0.05 holds 0 (not established)."""
     write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
     write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
-    for method, fs in (("vanilla", (0.5, 0.5)), ("tmcl", (0.7, 0.6)), ("domino", (0.4, 0.5))):
+    scores = {"vanilla": (0.5, 0.5, 0.5), "tmcl": (0.7, 0.7, 0.8), "domino": (0.4, 0.5, 0.45)}
+    for method, fs in scores.items():
         for seed, f in enumerate(fs):
             write_run(tmp_path, method, seed, [{S1: -1100.0 + 1000 * f, S2: -1300.0 + 1000 * f}], [-1200.0 + 1000 * f])
     text = report(tmp_path, tmp_path / "out", reps=50)
@@ -586,10 +607,17 @@ def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None
     (row,) = [line for line in text.splitlines() if line.startswith("| pendulum-m-l | demo |")]
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert "| env | presets | vanilla | tmcl | domino | DOMINO ≥ T-MCL | contexts ≥ vanilla |" in text
-    assert cells[2] == f"{np.mean([-700.0, -700.0]):.1f} ± 0.0 / 0.50 [0.50, 0.50] (2, 100)"  # iteration 0: 100 steps
-    assert cells[4].startswith(f"{np.mean([-700.0 - 100, -700.0]):.1f} ± 50.0 / 0.45 [") and cells[4].endswith("(2, 100)")
-    assert cells[5] == "not reproduced (-0.20 ± 0.10, 0/2 seeds ahead)"
-    assert cells[6] == "no: domino -0.05"
+    assert cells[2] == f"{-700.0:.1f} ± 0.0 / 0.50 [0.50, 0.50] (3, 100)"  # iteration 0: 100 steps
+
+    def interval(a: str, b: str) -> str:  # the t interval by hand: mean ± t(0.975, 2) · sample std / sqrt(3)
+        d = np.subtract(scores[a], scores[b])
+        m, half = d.mean(), T_975[2] * d.std(ddof=1) / np.sqrt(3)
+        return f"{m:+.2f} [{m - half:+.2f}, {m + half:+.2f}]"
+
+    assert cells[5] == f"not reproduced ({interval('domino', 'tmcl')}, 0/3 seeds ahead)"
+    assert cells[6] == f"not established: domino {interval('domino', 'vanilla')}"
+    table = text[text.index("Paired differences"):]
+    assert f"| tmcl − vanilla | 3 | {1000 * 0.7 / 3:.1f} ± 47.1 | 0.23 ± 0.05 | {interval('tmcl', 'vanilla')} | 3/3 |" in table
 
 
 def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:
@@ -599,7 +627,9 @@ def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:
     (row,) = [line for line in text.splitlines() if line.startswith("| pendulum-m-l | demo |")]
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert "| env | presets | tmcl | domino | oracle-context (privileged) | DOMINO ≥ T-MCL |" in text
-    assert cells[5] == f"reproduced ({0.125:+.2f} ± 0.62, 1/2 seeds ahead)" and cells[6] == "not measured"
+    half = T_975[1] * np.std([-0.5, 0.75], ddof=1) / np.sqrt(2)
+    assert cells[5] == f"not established ({0.125:+.2f} [{0.125 - half:+.2f}, {0.125 + half:+.2f}], 1/2 seeds ahead)"
+    assert cells[6] == "not measured"
     assert cells[4] == "-305.0 / 0.90 (1, 200)"  # test returns -210, -400; iteration 1: 200 env steps
 
 

@@ -38,15 +38,17 @@ from domino.experiments.report.stats import (
     BOOTSTRAP_REPS,
     aggregate_iqm,
     aggregate_mean,
+    claim_verdict,
     iqm,
+    paired_interval,
     stratified_bootstrap_ci,
 )
 from domino.experiments.report.tables import CONTEXT_BASE, group_tables, scores_markdown, suite_markdown
 
 __all__ = [
     "BASELINE_METHODS", "BOOTSTRAP_REPS", "CONTEXT_BASE", "CURVES", "ICEM_ONLY", "NOT_BUDGET", "PRIVILEGED_METHODS",
-    "Run", "aggregate_iqm", "aggregate_mean", "as_runs", "baseline_lines", "budget_text", "eval_protocol", "iqm",
-    "load_runs", "method_label", "normalised_scores", "planner_budget", "plot_learning_curves", "plot_pred_error",
+    "Run", "aggregate_iqm", "aggregate_mean", "as_runs", "baseline_lines", "budget_text", "claim_verdict",
+    "eval_protocol", "iqm", "load_runs", "method_label", "normalised_scores", "paired_interval", "planner_budget", "plot_learning_curves", "plot_pred_error",
     "report", "run_cost", "scores_markdown", "stratified_bootstrap_ci", "suite_markdown",
 ]
 

@@ -6,8 +6,10 @@ from collections import defaultdict
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
+from scipy import stats as _scipy_stats
 
 BOOTSTRAP_REPS = 2000
+PAIRED_CONFIDENCE = 0.95  # the Student-t interval of a mean same-seed difference (``paired_interval``)
 
 
 def aggregate_mean(scores: np.ndarray) -> np.ndarray:
@@ -58,6 +60,25 @@ def stratified_bootstrap_ci(
     alpha = 100.0 * (1.0 - confidence) / 2.0
     lo, hi = np.percentile(replicates, [alpha, 100.0 - alpha])
     return point, float(lo), float(hi)
+
+
+def paired_interval(diffs: Iterable[float], confidence: float = PAIRED_CONFIDENCE) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of same-seed differences and its Student-t interval (n − 1 degrees of
+    freedom, the sample std with ddof 1). Needs 2+ differences; equal differences give a zero-width interval."""
+    d = np.asarray(list(diffs), dtype=float)
+    if d.size < 2:
+        raise ValueError(f"a paired interval needs 2 or more differences, got {d.size}")
+    half = float(_scipy_stats.t.ppf((1 + confidence) / 2, d.size - 1)) * float(d.std(ddof=1)) / np.sqrt(d.size)
+    m = float(d.mean())
+    return m, m - half, m + half
+
+
+def claim_verdict(low: float, high: float) -> str:
+    """``a ≥ b`` from the interval of the mean paired difference a − b: "reproduced" when it lies at or above 0,
+    "not reproduced" when it lies below 0, "not established" when it holds 0 (the seeds cannot tell)."""
+    if low >= 0:
+        return "reproduced"
+    return "not reproduced" if high < 0 else "not established"
 
 
 def _num(v: Any) -> float:

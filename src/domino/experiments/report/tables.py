@@ -10,7 +10,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from domino.experiments.report.runs import BASELINE_METHODS, Run, _curves, _last_values
-from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std
+from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std, claim_verdict, paired_interval
 from domino.runs import VISUALIZE_JSON
 
 
@@ -158,12 +158,15 @@ def _paired_table(group: Mapping[str, Any]) -> list[str]:
             continue
         d_ret, d_norm = diffs
         norm = "–" if d_norm is None else "{:.2f} ± {:.2f}".format(*_mean_std(d_norm))
-        lines.append(f"| {a} − {b} | {len(d_ret)} | {_pm(_mean_std(d_ret))} | {norm} "
+        interval = "–" if d_norm is None else _interval_text(d_norm)
+        lines.append(f"| {a} − {b} | {len(d_ret)} | {_pm(_mean_std(d_ret))} | {norm} | {interval} "
                      f"| {sum(d > 0 for d in d_ret)}/{len(d_ret)} |")
     if not lines:
         return []
-    return ["\nPaired differences at the last iteration (same seed; mean ± std over the seeds both rows have):\n",
-            "| pair | seeds | test return | test normalised mean | seeds with a > b |", "|---|---:|---:|---:|---:|", *lines]
+    return ["\nPaired differences at the last iteration (same seed; mean ± std over the seeds both rows have; the "
+            "interval: the mean normalised difference's 95 % Student-t interval):\n",
+            "| pair | seeds | test return | test normalised mean | normalised: mean [95 % t interval] | seeds with a > b |",
+            "|---|---:|---:|---:|---:|---:|", *lines]
 
 
 def _cost_table(group: Mapping[str, Any]) -> list[str]:
@@ -297,31 +300,42 @@ SUITE_ORDER = (CONTEXT_BASE, "cadm", "tmcl", "ria", "mino", "domino")  # the pap
 CLAIM = ("domino", "tmcl")  # the paper's claim on each env: DOMINO >= T-MCL on unseen confounders
 
 
+def _interval_text(d: list[float]) -> str:
+    """``-0.40 [-1.39, +0.59]``: the mean paired difference and its 95 % Student-t interval."""
+    m, lo, hi = paired_interval(d)
+    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+
+
 def _claim_text(rows: Mapping[str, Mapping[str, Any]], a: str, b: str) -> str:
-    """``a ≥ b`` in paired seeds (the mean same-seed difference of the normalised test score ≥ 0): reproduced or
-    not, with the difference; "not measured" without both rows on 2+ common seeds at the same iteration."""
+    """``a ≥ b`` in paired seeds (the mean same-seed difference of the normalised test score and its 95 % t
+    interval, ``claim_verdict``): reproduced, not reproduced or not established, with the difference; "not
+    measured" without both rows on 2+ common seeds at the same iteration."""
     diffs = _paired(rows[a], rows[b]) if a in rows and b in rows else None
     if diffs is None or diffs[1] is None:
         return "not measured"
     d = diffs[1]
-    m, s = _mean_std(d)
-    verdict = "reproduced" if m >= 0 else "not reproduced"
-    return f"{verdict} ({m:+.2f} ± {s:.2f}, {sum(x > 0 for x in d)}/{len(d)} seeds ahead)"
+    _, lo, hi = paired_interval(d)
+    return f"{claim_verdict(lo, hi)} ({_interval_text(d)}, {sum(x > 0 for x in d)}/{len(d)} seeds ahead)"
 
 
 def _contexts_text(rows: Mapping[str, Mapping[str, Any]]) -> str:
-    """Every learned context method ≥ vanilla in paired seeds (normalised test score), or the ones that are not."""
+    """Every learned context method ≥ vanilla in paired seeds (normalised test score; ``claim_verdict`` of each
+    method's 95 % t interval): "yes" when every one is measured and reproduced, else the methods below vanilla
+    ("no: ..."), those the seeds cannot tell ("not established: ...") and those not measured."""
     others = [m for m, e in rows.items() if m != CONTEXT_BASE and not e["privileged"] and not e["peer"]]
     measured = {m: d[1] for m in others if CONTEXT_BASE in rows
                 and (d := _paired(rows[m], rows[CONTEXT_BASE])) is not None and d[1] is not None}
     if not measured:
         return "not measured"
-    means = {m: _mean_std(d)[0] for m, d in measured.items()}
-    below = {m: v for m, v in means.items() if v < 0}
-    unmeasured = "" if len(measured) == len(others) else f"; not measured: {', '.join(sorted(set(others) - set(measured)))}"
-    if not below:
-        return f"yes ({len(measured)} of {len(others)} methods measured{unmeasured})"
-    return "no: " + ", ".join(f"{m} {v:+.2f}" for m, v in below.items()) + unmeasured
+    verdicts = {m: claim_verdict(*paired_interval(d)[1:]) for m, d in measured.items()}
+    below = [f"{m} {_interval_text(measured[m])}" for m, v in verdicts.items() if v == "not reproduced"]
+    open_ = [f"{m} {_interval_text(measured[m])}" for m, v in verdicts.items() if v == "not established"]
+    unmeasured = sorted(set(others) - set(measured))
+    if not below and not open_:
+        return f"yes ({len(measured)} of {len(others)} methods measured" + (
+            f"; not measured: {', '.join(unmeasured)})" if unmeasured else ")")
+    parts = ([f"no: {', '.join(below)}"] if below else []) + ([f"not established: {', '.join(open_)}"] if open_ else [])
+    return "; ".join(parts + ([f"not measured: {', '.join(unmeasured)}"] if unmeasured else []))
 
 
 def _suite_cell(e: Mapping[str, Any]) -> str:
@@ -350,7 +364,8 @@ def suite_markdown(scores: Mapping[str, list[Mapping[str, Any]]]) -> str:
              "Per cell: test return (mean ± std over seeds) / test-split normalised IQM [95% CI] (seeds, env steps of the "
              "iteration scored: the last every seed reached); 0 = random, "
              "1 = the oracle at the same planner budget. Statements from paired seeds (same-seed differences of the "
-             "normalised test score, last iteration).\n",
+             "normalised test score, last iteration): reproduced when the 95 % Student-t interval of the mean "
+             "difference lies at or above 0, not reproduced when it lies below, not established when it holds 0.\n",
              "| env | presets | " + " | ".join(labels[m] for m in methods) + " | DOMINO ≥ T-MCL | contexts ≥ vanilla |",
              "|---|---|" + "---:|" * len(methods) + "---|---|"]
     for env, g in rows:
