@@ -98,6 +98,22 @@ def test_issue8_options_are_validated_with_their_valid_values_and_default_to_tod
     assert cfg.model.positive == "other_window" and cfg.model.holdout_fraction == 0.2
 
 
+def test_eval_every_schedule_validation_and_run_identity():
+    cfg = C.build_config("pendulum-m-l", "domino", "smoke", 0, {"eval.every": 3})
+    assert [cfg.eval.evaluates(i, 7) for i in range(7)] == [False, False, True, False, False, True, True]
+    assert [C.build_config("pendulum-m-l", "domino", "smoke").eval.evaluates(i, 3) for i in range(3)] == [True] * 3
+    for bad in (0, -1, 1.5):
+        with pytest.raises(C.ConfigError, match="eval.every"):
+            C.build_config("pendulum-m-l", "domino", "smoke", 0, {"eval.every": bad})
+    plain = C.build_config("pendulum-m-l", "domino", "smoke")
+    assert "every" not in C.to_dict(plain)["eval"] and C.to_dict(cfg)["eval"]["every"] == 3
+    assert C.from_dict(C.to_dict(cfg)) == cfg and C.from_dict(C.to_dict(plain)) == plain
+    assert C.run_identity(C.to_dict(cfg)) == C.run_identity(C.to_dict(plain))  # a run directory takes either
+    assert C.same_run(cfg, plain) and C.preset_of(cfg) == "smoke"
+    other = C.build_config("pendulum-m-l", "domino", "smoke", 0, {"eval.train_episodes": 3})
+    assert C.run_identity(C.to_dict(other)) != C.run_identity(C.to_dict(plain)) and not C.same_run(other, plain)
+
+
 def test_eval_settings_groups_is_valid_and_the_reference_code_protocol():
     ref = C.build_config("pendulum-m-l", "domino", "reference-code")
     assert (ref.eval.settings, ref.eval.episodes_per_setting) == ("groups", 10)

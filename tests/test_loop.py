@@ -84,6 +84,32 @@ def test_extending_a_finished_run_equals_a_longer_run(tmp_path, method):
     assert strip(extended) == strip(long)
 
 
+EVAL_KEYS = {"train_return", "train_return_by_setting", "test_return", "test_return_by_setting", "pred_error_test",
+             "eval_plan_ms_per_step"}
+
+
+def test_eval_every_skips_evaluations_and_changes_nothing_else(tmp_path):
+    """eval.every 2 over 4 iterations evaluates iterations 1 and 3 (and the last); the iterations it skips have no
+    evaluation keys and no test-episode instruments, and every other number, the evaluated ones included, equals
+    the every-iteration run's (the evaluation draws nothing from the training's RNG streams). A run directory
+    accepts another eval.every on extension (C.run_identity), and config.yaml holds the key only where set."""
+    every = train(smoke("tmcl", iterations=4), tmp_path / "every", progress=False, log=lambda m: None)
+    sparse = train(smoke("tmcl", iterations=4, **{"eval.every": 2}), tmp_path / "sparse", progress=False,
+                   log=lambda m: None)
+    assert [EVAL_KEYS <= set(r) for r in sparse] == [False, True, False, True]
+    assert not any(set(r) & EVAL_KEYS or any(k.startswith("test_") for k in r) for r in (sparse[0], sparse[2]))
+    assert sparse[0]["eval_s"] == 0.0 and every[0]["eval_s"] > 0
+    for a, b in zip(strip(every), strip(sparse)):
+        assert {k: v for k, v in a.items() if k in b} == b  # the skipped keys aside, the same record
+    assert "every" not in yaml.safe_load((tmp_path / "every" / "config.yaml").read_text())["eval"]
+    assert yaml.safe_load((tmp_path / "sparse" / "config.yaml").read_text())["eval"]["every"] == 2
+    three = train(smoke("tmcl", iterations=3, **{"eval.every": 5}), tmp_path / "ext", progress=False, log=lambda m: None)
+    assert [EVAL_KEYS <= set(r) for r in three] == [False, False, True]  # the last one always
+    extended = train(smoke("tmcl", iterations=4), tmp_path / "ext", progress=False, log=lambda m: None)
+    assert [EVAL_KEYS <= set(r) for r in extended] == [False, False, True, True]
+    assert strip(extended)[-1] == strip(every)[-1]
+
+
 def test_bad_run_dirs(tmp_path):
     train(smoke("vanilla"), tmp_path / "run", progress=False, log=lambda m: None)
     with pytest.raises(RunDirError, match="another config.*lr"):

@@ -592,6 +592,40 @@ def test_learning_vs_budget_cells_use_the_seeds_that_reached_them(tmp_path: Path
     assert "| method | seeds | 100 | 200 | 300 |" in text
 
 
+def drop_evaluations(run: Path, iterations: set[int]) -> None:
+    """Rewrite a run's metrics as ``eval.every`` > 1 writes them: no evaluation keys at ``iterations``."""
+    eval_keys = ("train_return", "train_return_by_setting", "test_return", "test_return_by_setting",
+                 "pred_error_test", "eval_plan_ms_per_step")
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    records = [{k: v for k, v in r.items() if not (r["iteration"] in iterations and k in eval_keys)} for r in records]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+
+
+def test_rows_with_iterations_not_evaluated_are_scored_at_the_last_evaluated_one(tmp_path: Path) -> None:
+    """vanilla seeds 0, 1 evaluated at iterations 1 and 2 of 3 (eval.every 2), tmcl seeds 0, 1 at every one; scores
+    0, 0.5, 1 by iteration. Both rows are scored at iteration 2 and pair there (differences 0); the vanilla row's
+    iteration 0 is '–' in the per-iteration tables; a run with no evaluation at all (seed 2) is left out."""
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
+    tests = [{S1: -1100.0 + 1000 * f, S2: -1300.0 + 1000 * f} for f in (0.0, 0.5, 1.0)]
+    for method in ("vanilla", "tmcl"):
+        for seed in (0, 1):
+            run = write_run(tmp_path, method, seed, tests, [-1200.0, -700.0, -200.0])
+            if method == "vanilla":
+                drop_evaluations(run, {0})
+    drop_evaluations(write_run(tmp_path, "vanilla", 2, tests[:1], [-1200.0]), {0})
+    assert len([r for r in load_runs(tmp_path) if r.method == "vanilla"]) == 2
+    (group,) = normalised_scores(tmp_path, reps=50)[ENV]
+    vanilla, tmcl = group["methods"]["vanilla"], group["methods"]["tmcl"]
+    assert vanilla["iteration"] == tmcl["iteration"] == 2 and vanilla["seeds"] == [0, 1]
+    assert vanilla["test_iqm"][0] == pytest.approx(1.0) and [c["seeds"] for c in vanilla["curve"]] == [0, 2, 2]
+    assert [c["test_iqm"] for c in vanilla["curve"]] == [None, pytest.approx(0.5), pytest.approx(1.0)]
+    text = report(tmp_path, tmp_path / "out", reps=50)
+    assert "| vanilla | 2 | – | 0.50 / 0.50 | 1.00 / 1.00 |" in text  # learning vs budget
+    assert "| vanilla | 2 | – | -700.0 ± 0.0 | -200.0 ± 0.0 |" in text  # test return per iteration
+    assert "| tmcl − vanilla | 2 | 0.0 ± 0.0 | 0.00 ± 0.00 | +0.00 [+0.00, +0.00] | 0/2 |" in text
+
+
 def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None:
     """Normalised test scores (both settings alike), seeds 0-2: vanilla 0.5, 0.5, 0.5; tmcl 0.7, 0.7, 0.8; domino
     0.4, 0.5, 0.45. DOMINO − T-MCL = −0.3, −0.2, −0.35: its 95 % t interval lies below 0 (not reproduced); tmcl −

@@ -103,7 +103,8 @@ class CollectConfig:
 
 @dataclass
 class EvalConfig:
-    """Evaluation after every iteration, on the test split (every setting) and on the train split."""
+    """Evaluation after an iteration (every ``every``-th and the last), on the test split (every setting) and on
+    the train split."""
 
     episodes_per_setting: int = 1
     episode_length: int | str = 200
@@ -112,11 +113,22 @@ class EvalConfig:
     # "groups" = the release's protocol: combinations of each confounder's below-/above-train-range groups,
     # values drawn from the group at each reset (Pendulum: mass, length in {0.5, 0.7} or {1.3, 1.5} -> 4 settings)
     settings: str = "grid"  # one of domino.training.rollout.SETTING_MODES
+    # evaluate after iterations every-1, 2·every-1, ... and the last (1 = after each). Nothing else depends on it:
+    # the training, the collected data and the last iteration's numbers are the same for any value, so a run
+    # directory accepts another value (``run_identity``); a record of an iteration not evaluated has no test_* /
+    # train_return keys. For the cost: evaluation is about a third of a MuJoCo run's wall time at every = 1.
+    every: int = 1
 
     def __post_init__(self) -> None:
         self.validate()
 
+    def evaluates(self, iteration: int, iterations: int) -> bool:
+        """Whether iteration ``iteration`` (0-based) of a run of ``iterations`` is evaluated."""
+        return (iteration + 1) % self.every == 0 or iteration == iterations - 1
+
     def validate(self) -> "EvalConfig":
+        if type(self.every) is not int or self.every < 1:
+            raise ConfigError(f"eval.every must be an integer >= 1 (1 = evaluate after every iteration), got {self.every!r}")
         if self.episodes_per_setting < 1:
             raise ConfigError(f"eval.episodes_per_setting must be >= 1, got {self.episodes_per_setting}")
         if self.train_episodes < 0:
@@ -451,7 +463,8 @@ def episode_length(setting: int | str, env_id: str) -> int:
 
 def to_dict(cfg: RunConfig) -> dict[str, Any]:
     """``config.yaml``'s mapping: the top-level values, then each section; ``planner`` flat (the optimiser's
-    keys, then the agent's), ``model`` every ModelConfig value but ``method`` (tuples as lists; ``{}``: no model)."""
+    keys, then the agent's), ``model`` every ModelConfig value but ``method`` (tuples as lists; ``{}``: no model);
+    ``eval.every`` only where it is not 1."""
     out: dict[str, Any] = {}
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
@@ -465,6 +478,8 @@ def to_dict(cfg: RunConfig) -> dict[str, Any]:
             out[f.name] = dataclasses.asdict(value)
         else:
             out[f.name] = value
+    if out["eval"]["every"] == 1:  # written only where set: a config.yaml of every = 1 is the one written before it existed
+        del out["eval"]["every"]
     return out
 
 
@@ -488,9 +503,19 @@ def from_dict(data: Mapping[str, Any]) -> RunConfig:
     return _assemble(scalars, sections)
 
 
+def run_identity(d: Mapping[str, Any]) -> dict[str, Any]:
+    """A config dict (``to_dict``) without what a run directory may change from one call to the next:
+    ``iterations`` (a run is extended) and ``eval.every`` (which iterations are evaluated: the training and the
+    last iteration's numbers do not depend on it)."""
+    return {**d, "iterations": None, "eval": {**(d.get("eval") or {}), "every": None}}
+
+
 def same_run(a: RunConfig, b: RunConfig) -> bool:
-    """Whether two run configs are the same experiment bar the preset's name (every value equal)."""
-    return dataclasses.replace(a, preset="") == dataclasses.replace(b, preset="")
+    """Whether two run configs are the same experiment bar the preset's name and the evaluation schedule
+    (``eval.every``: the same training, the same last iteration)."""
+    def bare(c: RunConfig) -> RunConfig:
+        return dataclasses.replace(c, preset="", eval=dataclasses.replace(c.eval, every=1))
+    return bare(a) == bare(b)
 
 
 def preset_of(cfg: RunConfig) -> str | None:

@@ -375,8 +375,9 @@ def config_diff(a: dict, b: dict, prefix: str = "", opaque: tuple[str, ...] = ()
 
 
 def prepare_run_dir(cfg, run_dir: str | os.PathLike):
-    """Check ``run_dir`` against ``cfg`` (more or fewer iterations allowed; the caller decides) and return the
-    saved ``C.RunConfig``, or None for a fresh directory; RunDirError listing every difference. Writes nothing."""
+    """Check ``run_dir`` against ``cfg`` (more or fewer iterations allowed, the caller decides; another
+    ``eval.every`` allowed: ``C.run_identity``) and return the saved ``C.RunConfig``, or None for a fresh
+    directory; RunDirError listing every difference. Writes nothing."""
     from domino import config as C
 
     run_dir = Path(run_dir)
@@ -384,7 +385,7 @@ def prepare_run_dir(cfg, run_dir: str | os.PathLike):
         return None
     saved_cfg = load_run_config(run_dir)
     saved, wanted = C.to_dict(saved_cfg), C.to_dict(cfg)
-    diff = config_diff({**saved, "iterations": None}, {**wanted, "iterations": None})
+    diff = config_diff(C.run_identity(saved), C.run_identity(wanted))
     if diff:
         presets = (f"saved preset {saved['preset']!r}, requested {wanted['preset']!r}" if saved["preset"] != wanted["preset"]
                    else f"both preset {saved['preset']!r}")

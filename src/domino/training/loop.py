@@ -245,23 +245,27 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
             t0 = time.perf_counter()
             losses = _update_model(run, bar, it, diagnostics)
             train_s = time.perf_counter() - t0
+            collect_return = float(np.mean([ep.rew.sum() for ep in new_eps]))
             t0 = time.perf_counter()  # evaluate on unseen confounders (test split) and on the train split
-            bar.phase(it, "evaluate", eval_steps(cfg, len(test_settings)))
-            evaluated = evaluate_protocol(cfg, run.trainer, it, test_settings, envs_cache, bar.advance)
+            evaluation: dict[str, Any] = {}
+            if cfg.eval.evaluates(it, cfg.iterations):
+                bar.phase(it, "evaluate", eval_steps(cfg, len(test_settings)))
+                evaluated = evaluate_protocol(cfg, run.trainer, it, test_settings, envs_cache, bar.advance)
+                evaluation = evaluated.record(default_train_return=collect_return)
             eval_s = time.perf_counter() - t0
             t0 = time.perf_counter()
-            test_check = _plan_check(cfg, run.trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
-                                     C.episode_length(cfg.eval.episode_length, cfg.env))
-            diagnostics.update({f"test_{k}": v for k, v in test_check.items()})
+            if evaluation:  # the plans of the test episodes: imagined vs real
+                test_check = _plan_check(cfg, run.trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
+                                         C.episode_length(cfg.eval.episode_length, cfg.env))
+                diagnostics.update({f"test_{k}": v for k, v in test_check.items()})
             diagnostics["instrument_s"] = round(instrument_s + time.perf_counter() - t0, 3)
-            collect_return = float(np.mean([ep.rew.sum() for ep in new_eps]))
             record: dict[str, Any] = {
                 "iteration": it,
                 "env_steps": run.env_steps,
                 "episodes": len(run.store),
                 "wall_s": round(run.wall_before + time.perf_counter() - t_run, 3),
                 "collect_return": collect_return,
-                **evaluated.record(default_train_return=collect_return),
+                **evaluation,
                 "collect_s": round(collect_s, 3),
                 "train_s": round(train_s, 3),
                 "eval_s": round(eval_s, 3),
@@ -396,7 +400,7 @@ def _log_tensorboard(writer, record: dict) -> None:
     for key, value in record.items():
         if isinstance(value, (int, float)) and key != "iteration" and value is not None:
             writer.add_scalar(key, value, record["iteration"])
-    for key, value in record["test_return_by_setting"].items():
+    for key, value in record.get("test_return_by_setting", {}).items():
         writer.add_scalar(f"test_return_by_setting/{key}", value, record["iteration"])
     writer.flush()
 
@@ -483,16 +487,18 @@ class _Progress:
         if not self.enabled:
             return
         self._end_phase()
+        evaluated = "test_return" in record
         if self.tty:
-            self.progress.update(self.overall, completed=it + 1,
-                                 info=f"test {record['test_return']:.1f} train {record['train_return']:.1f}")
+            info = f"test {record['test_return']:.1f} train {record['train_return']:.1f}" if evaluated else ""
+            self.progress.update(self.overall, completed=it + 1, info=info)
         left = self.cfg.iterations - 1 - it
         per_it = (time.perf_counter() - self.t_start) / (it + 1 - self.start)
         eta = f", ETA {left * per_it / 60:.1f} min for the {left} iteration(s) left" if left else ""
-        error = record["pred_error_test"]
+        numbers = (f"test_return {record['test_return']:.2f}  train_return {record['train_return']:.2f}  "
+                   f"pred_error_test {record['pred_error_test']:.4g}" if evaluated
+                   else f"not evaluated (eval.every {self.cfg.eval.every})")
         self.message(
-            f"iteration {it} (of 0-{self.cfg.iterations - 1}) done: test_return {record['test_return']:.2f}  "
-            f"train_return {record['train_return']:.2f}  pred_error_test {error:.4g}  ({record['collect_s']:.0f}s collect, "
+            f"iteration {it} (of 0-{self.cfg.iterations - 1}) done: {numbers}  ({record['collect_s']:.0f}s collect, "
             f"{record['train_s']:.0f}s train, {record['eval_s']:.0f}s eval){eta}"
         )
 

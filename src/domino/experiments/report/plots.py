@@ -48,10 +48,11 @@ def plot_learning_curves(runs: Mapping[str, Path | Run | list[Path | Run]], out_
         steps_of_it = steps if steps_of_it is None or len(steps) > len(steps_of_it) else steps_of_it
         for ax, (key, name) in zip(axes, curves):
             y = _curves(dirs, key)
-            mean = y.mean(0)
-            line, = ax.plot(steps, mean, marker="o", label=f"{label} (n={len(dirs)})" if len(dirs) > 1 else label)
+            done = np.isfinite(y).all(0)  # the iterations evaluated (eval.every > 1 leaves gaps): joined
+            mean, std = y.mean(0)[done], y.std(0)[done]
+            line, = ax.plot(steps[done], mean, marker="o", label=f"{label} (n={len(dirs)})" if len(dirs) > 1 else label)
             if len(dirs) > 1:
-                ax.fill_between(steps, mean - y.std(0), mean + y.std(0), color=line.get_color(), alpha=0.2)
+                ax.fill_between(steps[done], mean - std, mean + std, color=line.get_color(), alpha=0.2)
             ax.set_title(name, fontsize=10)
             ax.set_xlabel("env steps collected")
             ax.set_ylabel(ylabels[key], fontsize=9)
@@ -105,7 +106,8 @@ def plot_pred_error(runs: Mapping[str, Path | Run | list[Path | Run]], out_png: 
         return None
     fig, ax = plt.subplots(figsize=(6.2, 4.0))
     for label, (n, y) in curves.items():
-        its = np.arange(y.shape[1])
+        done = np.isfinite(y).any(0)  # the iterations evaluated (eval.every > 1 leaves gaps)
+        its, y = np.arange(y.shape[1])[done], y[:, done]
         mean, std = np.nanmean(y, 0), np.nanstd(y, 0)
         line, = ax.plot(its, mean, marker="o", label=f"{label} (n={n})" if n > 1 else label)
         if n > 1:

@@ -99,15 +99,16 @@ def load_runs(source: Path | str | Iterable[Path | str], max_env_steps: int | No
     ``max_env_steps``: every run cut to the iterations that end at or before that many env steps collected (the
     reference rows collect none), so rows of different lengths are scored at one budget. A cut run is the run
     with that many iterations (the loop's number of iterations changes nothing else it does): its ``config``
-    says so, and a longer sweep variant cut to a preset's length is that preset's plain run. A run with no
-    iteration within the budget is left out."""
+    says so, and a longer sweep variant cut to a preset's length is that preset's plain run (with ``eval.every``
+    > 1, scored at its last evaluated iteration within the budget, where the shorter run would have evaluated its
+    last). A run with no evaluated iteration (within the budget) is left out."""
     dirs = run_dirs(source) if isinstance(source, (str, Path)) else [Path(d) for d in source]
     runs = []
     for run in dirs:
         records = read_metrics(run)
         if max_env_steps is not None:
             records = [r for r in records if (r.get("env_steps") or 0) <= max_env_steps]
-        if not records or not (run / "config.yaml").exists():
+        if not any(evaluated(r) for r in records) or not (run / "config.yaml").exists():
             continue
         cfg = yaml.safe_load((run / "config.yaml").read_text())
         if max_env_steps is not None and cfg.get("kind") != "ppo" and len(records) < int(cfg.get("iterations", 0)):
@@ -121,6 +122,26 @@ def load_runs(source: Path | str | Iterable[Path | str], max_env_steps: int | No
                 preset = same
         runs.append(Run(run, cfg["env"], method, preset, int(cfg.get("seed", 0)), planner_budget(cfg), records, cfg))
     return sorted(runs, key=lambda r: (r.env, r.method, r.seed, str(r.path)))
+
+
+def evaluated(record: Mapping[str, Any]) -> bool:
+    """Whether a metrics record holds an evaluation (with ``eval.every`` > 1 some iterations have none)."""
+    return "test_return" in record
+
+
+def scored_iteration(runs: list[Run]) -> int:
+    """The iteration a row's seeds are scored at: the last one every run evaluated (``eval.every`` 1: the last
+    iteration every seed reached); where they share none (other schedules or lengths), the earliest of their
+    last evaluations (``scored_index`` then takes each run's evaluation nearest before it)."""
+    done = [{i for i, r in enumerate(run.records) if evaluated(r)} for run in runs]
+    common = set.intersection(*done)
+    return max(common) if common else min(max(d) for d in done)
+
+
+def scored_index(run: Run, iteration: int) -> int:
+    """The index of ``run``'s record scored at ``iteration``: its last evaluation at or before it (else its first)."""
+    done = [i for i, r in enumerate(run.records) if evaluated(r)]
+    return max((i for i in done if i <= iteration), default=done[0])
 
 
 def run_dirs(root: Path | str) -> list[Path]:
@@ -149,7 +170,8 @@ def _plain_preset(cfg: Mapping[str, Any]) -> str | None:
 
 
 def _curves(runs: list[Run], key: str) -> np.ndarray:
-    """[seeds, iterations] of ``key`` (``None`` -> NaN), cut to the iterations every run has."""
+    """[seeds, iterations] of ``key`` (``None`` or missing, e.g. an iteration not evaluated -> NaN), cut to the
+    iterations every run has."""
     series = [[r.get(key) for r in run.records] for run in runs]
     n = min(len(s) for s in series)
     return np.asarray([[np.nan if v is None else v for v in s[:n]] for s in series], dtype=float)

@@ -21,9 +21,12 @@ from domino.experiments.report.runs import (
     _fmt_value,
     budget_text,
     eval_protocol,
+    evaluated,
     load_runs,
     method_label,
     planner_budget,
+    scored_index,
+    scored_iteration,
 )
 from domino.experiments.report.stats import (
     BOOTSTRAP_REPS,
@@ -107,8 +110,9 @@ def _baseline_command(agent: str, env: str, preset: str, budget: tuple, out_root
 
 
 def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, reps: int, seed: int) -> dict:
-    n_it = min(len(r.records) for r in runs)
-    recs = [r.records[n_it - 1] for r in runs]
+    it = scored_iteration(runs)
+    index = [scored_index(r, it) for r in runs]
+    recs = [r.records[i] for r, i in zip(runs, index)]
     by_setting = defaultdict(list)
     for rec in recs:
         for s, v in rec["test_return_by_setting"].items():
@@ -121,9 +125,9 @@ def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, rep
         "privileged": method_label(method).endswith("(privileged)"),
         "seeds": [r.seed for r in runs],
         "runs": [str(r.path) for r in runs],
-        "members": [replace(r, records=r.records[:n_it]) for r in runs],  # as scored: the iterations all seeds have
+        "members": [replace(r, records=r.records[: i + 1]) for r, i in zip(runs, index)],  # as scored
         "presets": sorted({r.preset for r in runs}),
-        "iteration": int(recs[0].get("iteration", n_it - 1)),
+        "iteration": it,
         "test_return": _mean_std(_num(rec["test_return"]) for rec in recs),
         "test_returns": [_num(rec["test_return"]) for rec in recs],
         "costs": [c for c in (run_cost(r.records, r.config) for r in runs) if c is not None],
@@ -290,12 +294,17 @@ def _group(env: str, budget: tuple, members: list[Run], runs: list[Run], ppo_run
 
 
 def normalised_curve(runs: list[Run], oracle: dict, random: dict) -> list[dict[str, Any]]:
-    """Learning vs budget: after each iteration of the longest run, its env steps, the number of seeds that reached
-    it and, over those seeds, the train-split normalised mean and the test-split normalised IQM (point estimates)."""
+    """Learning vs budget: after each iteration of the longest run, its env steps, the number of seeds that
+    evaluated it (reached it, at ``eval.every`` 1) and, over those seeds, the train-split normalised mean and the
+    test-split normalised IQM (point estimates; None where no seed evaluated it)."""
     longest = max(runs, key=lambda r: len(r.records))
     curve = []
     for i, record in enumerate(longest.records):
-        cut = [replace(r, records=r.records[: i + 1]) for r in runs if len(r.records) > i]
+        cut = [replace(r, records=r.records[: i + 1]) for r in runs if len(r.records) > i and evaluated(r.records[i])]
+        if not cut:
+            curve.append({"env_steps": int(_num(record.get("env_steps"))), "seeds": 0, "train_norm_mean": None,
+                          "test_iqm": None})
+            continue
         e = _method_entry(cut, oracle, random, reps=1, seed=0)
         curve.append({"env_steps": int(_num(record.get("env_steps"))), "seeds": len(cut),
                       "train_norm_mean": None if e["train_norm_mean"] is None else e["train_norm_mean"][0],

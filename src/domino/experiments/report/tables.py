@@ -117,7 +117,8 @@ def _iteration_table(group: Mapping[str, Any]) -> list[str]:
                "| method | seeds | " + " | ".join(str(i) for i in range(n_it)) + " |",
                "|---|---:|" + "---:|" * n_it]
         for label, y in curves.items():
-            cells = [f"{a:.1f} ± {s:.1f}" for a, s in zip(y.mean(0), y.std(0))] + [""] * (n_it - y.shape[1])
+            cells = [f"{a:.1f} ± {s:.1f}" if np.isfinite(a) else "–"  # –: an iteration not evaluated (eval.every)
+                     for a, s in zip(y.mean(0), y.std(0))] + [""] * (n_it - y.shape[1])
             md.append(f"| {label} | {len(methods[label])} | " + " | ".join(cells) + " |")
         if ppo:
             continue
@@ -203,7 +204,7 @@ def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
             continue
         n = len(e["seeds"])
         cells = [f"{fmt(c['train_norm_mean'])} / {fmt(c['test_iqm'])}" + (f" ({c['seeds']})" if c["seeds"] < n else "")
-                 for c in e["curve"]]  # each cell over the seeds that reached it (unfinished runs: fewer)
+                 if c["seeds"] else "–" for c in e["curve"]]  # over the seeds that evaluated it (unfinished runs: fewer)
         row_steps = [c["env_steps"] for c in e["curve"]]
         steps = row_steps if steps is None or len(row_steps) > len(steps) else steps
         lines.append((e["label"], n, cells))
@@ -211,7 +212,8 @@ def _normalised_curve_table(group: Mapping[str, Any]) -> list[str]:
         return []
     width = max(len(c) for _, _, c in lines)
     head = ["\nLearning vs budget: train-split normalised mean / test-split normalised IQM (point estimates over "
-            "seeds) after each iteration, by env steps collected; (n): only n of the row's seeds have reached that iteration:\n",
+            "seeds) after each iteration, by env steps collected; (n): only n of the row's seeds have reached that "
+            "iteration; –: not evaluated there (`eval.every`):\n",
             "| method | seeds | " + " | ".join(f"{s:,}" for s in steps[:width]) + " |",
             "|---|---:|" + "---:|" * width]
     return head + [f"| {label} | {n} | " + " | ".join(c + [""] * (width - len(c))) + " |" for label, n, c in lines]

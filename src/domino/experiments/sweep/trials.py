@@ -184,13 +184,14 @@ def _check_ppo_run_dir(trial: Trial, cfg=None) -> None:
 
 
 def _check_run_dir(trial: Trial) -> None:
-    """Refuse, before Ray starts, a run directory made with another config (``iterations`` may differ: extend)."""
+    """Refuse, before Ray starts, a run directory made with another config (``iterations`` may differ: extend;
+    ``eval.every`` may differ: ``C.run_identity``)."""
     if trial.ppo:
         return _check_ppo_run_dir(trial)
     if not (trial.run_dir / CONFIG).exists():
         return
-    saved = {**C.to_dict(load_run_config(trial.run_dir)), "iterations": None}
-    wanted = {**C.to_dict(trial.cfg), "iterations": None}
+    saved = C.run_identity(C.to_dict(load_run_config(trial.run_dir)))
+    wanted = C.run_identity(C.to_dict(trial.cfg))
     keys = _differing(saved, wanted)
     if keys:
         raise RunDirError(f"run directory {str(trial.run_dir)!r} was made with another config "
