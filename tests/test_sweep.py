@@ -397,6 +397,33 @@ def test_a_run_made_under_another_name_is_the_trial(tmp_path):
     assert h25.run_dir == tmp_path / "hopper-m-d" / "vanilla-mujoco-s1" and not is_complete(h25)
 
 
+def test_a_longer_run_of_the_same_config_is_a_finished_shorter_trial(tmp_path):
+    """A 10-iteration variant run equal to `mujoco` bar its iterations is the 5-iteration `mujoco` trial where its
+    iteration 4 is evaluated (its first five iterations are that run); not where it stopped earlier, nor where
+    iteration 4 was not evaluated (eval.every), nor where anything else differs."""
+    from domino import config as C
+    from domino.runs import write_config
+
+    def make(name: str, seed: int, done: int, extra: dict, skip: tuple[int, ...] = ()) -> Path:
+        run_dir = tmp_path / "hopper-m-d" / name
+        run_dir.mkdir(parents=True)
+        cfg = C.build_config("hopper-m-d", "vanilla", "paper-model", seed,
+                             {"model.max_batches_per_epoch": 0, "iterations": 10, **extra})
+        write_config(run_dir, C.to_dict(cfg))
+        (run_dir / "metrics.jsonl").write_text("".join(
+            '{"iteration": %d%s}\n' % (i, "" if i in skip else ', "test_return": 1.0') for i in range(done)))
+        return run_dir
+
+    long = make("vanilla-full-paper-model-s0", 0, 7, {})
+    make("vanilla-full-paper-model-s1", 1, 4, {})  # stopped before iteration 4
+    make("vanilla-full-paper-model-s2", 2, 10, {}, skip=(4,))  # iteration 4 not evaluated
+    make("vanilla-lr-paper-model-s3", 3, 10, {"model.lr": 0.5})
+    trials = {t.cfg.seed: t for t in plan_trials("hopper-m-d", "vanilla", "0-3", "mujoco", {}, tmp_path)}
+    assert trials[0].run_dir == long and is_complete(trials[0])
+    for seed in (1, 2, 3):
+        assert trials[seed].run_dir == tmp_path / "hopper-m-d" / f"vanilla-mujoco-s{seed}" and not is_complete(trials[seed])
+
+
 @pytest.mark.parametrize("path", sorted((ROOT / "benchmarks" / "sweeps").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_committed_sweep_config_plans(path):
     """Each benchmarks/sweeps/*.yaml loads and every trial validates (typos in a config fail here, not hours in)."""

@@ -7,6 +7,9 @@
 # A learned run (10k env steps) is 45-67 min on Hopper-m-d, about 95 min on HalfCheetah-m-d, on one shared core of
 # this 2-core CPU: 42 trials do not fit one session; rerunning the sweep skips the finished ones (their config.yaml + metrics.jsonl committed
 # under results/mujoco) and resumes unfinished ones from their checkpoints when the machine still has them.
+# eval.every 5: only the last of the 5 iterations is evaluated (the tables score the last; evaluating every
+# iteration is about a third of a run's wall here); the training is the same, so runs finished with every
+# iteration evaluated count as finished (domino.config.run_identity). The learning curves are the budget table's.
 #   domino sweep --config benchmarks/sweeps/mujoco_contexts.yaml
 #   domino report results/mujoco --out docs/results/mujoco
 description: Contexts on MuJoCo, preset mujoco, 3 seeds, HalfCheetah-m-d and Hopper-m-d (every method)
@@ -14,7 +17,7 @@ envs: [halfcheetah-m-d, hopper-m-d]
 methods: [vanilla, tmcl, domino, cadm, mino, ria, oracle-context]
 seeds: 0-2
 preset: mujoco
-set: {}
+set: {eval.every: 5}
 out: results/mujoco
 max_concurrent: 2
 max_failures: 1

@@ -4,6 +4,9 @@
 # Costs: the wall time of each finished run is in the generated report's cost table (docs/results/mujoco);
 # a HalfCheetah-m-d run at this preset is 35-95 min on one core of the 2-core CPU here (10k env steps), and Ant,
 # SlimHumanoid and the crippled pair have bigger observations (28-45 dims): schedule them one at a time.
+# eval.every 5: only the last of the 5 iterations is evaluated (the tables score the last; evaluating every
+# iteration is about a third of a run's wall here); the training is the same, so runs finished with every
+# iteration evaluated count as finished (domino.config.run_identity). The learning curves are the budget table's.
 #   domino sweep --config benchmarks/sweeps/mujoco_suite_rest.yaml
 #   domino report results/mujoco --out docs/results/mujoco
 description: Contexts on the rest of the MuJoCo suite, preset mujoco, seed 0 (vanilla, tmcl, domino + oracle, random)
@@ -11,7 +14,7 @@ envs: [ant-m-d, slimhumanoid-m-d, crippledant-m-d, crippledhalfcheetah-m-d]
 methods: [oracle, random, vanilla, tmcl, domino]
 seeds: 0
 preset: mujoco
-set: {}
+set: {eval.every: 5}
 out: results/mujoco
 max_concurrent: 2
 max_failures: 1

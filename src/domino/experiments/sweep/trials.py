@@ -5,6 +5,7 @@ rounds a sweep runs them in."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -150,15 +151,27 @@ def resolve_ppo(trial: Trial):
 def _same_run_dir(cfg: Any, alias_dir: Path) -> Path | None:
     """A run directory under ``alias_dir`` made at another preset with exactly ``cfg`` bar the preset's name (a
     sweep variant that a later preset names, a reference agent at another preset with the same planner), or None:
-    the sweep's trial. (A variant at the trial's own preset is a named row of its own: ``load_runs``.)"""
+    the sweep's trial. (A variant at the trial's own preset is a named row of its own: ``load_runs``.) A longer
+    run of that config counts where it holds the trial's iterations, the last of them evaluated: its first N
+    iterations are the N-iteration run (the number of iterations changes nothing else the loop does), which
+    ``domino report --at-steps`` scores there."""
     for run_dir in sorted(alias_dir.glob(f"*-s{cfg.seed}")) if alias_dir.is_dir() else ():
         try:
             saved = load_run_config(run_dir)
-            if saved.preset != cfg.preset and C.same_run(saved, cfg):
+            if saved.preset == cfg.preset:
+                continue
+            if C.same_run(saved, cfg) or (saved.iterations > cfg.iterations and _holds(run_dir, cfg.iterations)
+                                          and C.same_run(dataclasses.replace(saved, iterations=cfg.iterations), cfg)):
                 return run_dir
         except (RunDirError, C.ConfigError):  # not a model-based run directory, or one this install cannot read
             continue
     return None
+
+
+def _holds(run_dir: Path, iterations: int) -> bool:
+    """Whether ``run_dir``'s metrics hold ``iterations`` iterations, the last of them evaluated."""
+    records = read_metrics(run_dir)
+    return len(records) >= iterations and "test_return" in records[iterations - 1]
 
 
 def _differing(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
