@@ -283,6 +283,9 @@ def test_cli_report_prints_normalised_table(root: Path) -> None:
     assert "| domino | 3 | 0 |" in cut.stdout and (root / "cut" / "results.md").read_text() == cut.stdout[:-1]
     missing = CliRunner().invoke(app, ["report", str(root), str(root / "nowhere")])
     assert missing.exit_code == 2 and "does not exist" in missing.output
+    early = CliRunner().invoke(app, ["report", str(root), "--at-steps", "99", "--out", str(root / "early")])
+    assert early.exit_code == 2 and "no learned run has an evaluated iteration within 99 env steps" in early.output
+    assert "the earliest first iteration ends at 100" in early.output and not (root / "early" / "results.md").exists()
 
 
 @pytest.mark.slow

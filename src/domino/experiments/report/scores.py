@@ -223,6 +223,12 @@ def normalised_scores(source: Path | str | Iterable[Path | str], reps: int = BOO
     if not runs:
         within = "" if max_env_steps is None else f" within {max_env_steps} env steps"
         raise FileNotFoundError(f"no run directories with metrics{within} under {str(source)!r}")
+    if max_env_steps is not None and all(r.method in BASELINE_METHODS for r in runs):
+        learned = [r for r in load_runs(source) if r.method not in BASELINE_METHODS]
+        if learned:  # every learned run cut away: a table of reference rows would answer nothing asked
+            first = min(int(r.records[0].get("env_steps") or 0) for r in learned)
+            raise FileNotFoundError(f"no learned run has an evaluated iteration within {max_env_steps} env steps "
+                                    f"under {str(source)!r} (the earliest first iteration ends at {first})")
     groups, ppo_runs, normalising = _partition(runs)
     out: dict[str, list[dict]] = defaultdict(list)
     for (env, budget), members in sorted(groups.items(), key=lambda kv: (kv[0][0], budget_text(kv[0][1]))):
