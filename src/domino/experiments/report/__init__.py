@@ -48,8 +48,9 @@ from domino.experiments.report.tables import CONTEXT_BASE, group_tables, scores_
 __all__ = [
     "BASELINE_METHODS", "BOOTSTRAP_REPS", "CONTEXT_BASE", "CURVES", "ICEM_ONLY", "NOT_BUDGET", "PRIVILEGED_METHODS",
     "Run", "aggregate_iqm", "aggregate_mean", "as_runs", "baseline_lines", "budget_text", "claim_verdict",
-    "eval_protocol", "iqm", "load_runs", "method_label", "normalised_scores", "paired_interval", "planner_budget", "plot_learning_curves", "plot_pred_error",
-    "report", "run_cost", "scores_markdown", "stratified_bootstrap_ci", "suite_markdown",
+    "eval_protocol", "iqm", "load_runs", "method_label", "normalised_scores", "paired_interval", "planner_budget",
+    "plot_learning_curves", "plot_pred_error", "report", "run_cost", "scores_markdown", "stratified_bootstrap_ci",
+    "suite_markdown",
 ]
 
 
