@@ -306,8 +306,8 @@ def _collect(run: _Run, it: int, envs: list, length: int, num_test_settings: int
         def on_step(n: int, c: int = count) -> None:
             bar.advance(n * c)
             if not random_actions and stats.act_calls == _ESTIMATE_AFTER:
-                bar.estimate(stats.act_seconds / stats.act_calls / c, cfg.collect.episodes * length
-                             + eval_steps(cfg, num_test_settings))
+                evaluation = eval_steps(cfg, num_test_settings) if cfg.eval.evaluates(it, cfg.iterations) else 0
+                bar.estimate(stats.act_seconds / stats.act_calls / c, cfg.collect.episodes * length + evaluation)
 
         new_eps += rollout(envs[:count], agent, length, seeds, stats, on_step=on_step)
     for ep in new_eps:
