@@ -36,13 +36,14 @@ def _run(root: Path, name: str, lines: int, iterations: int = 3, seed: int = 0) 
 def test_finished_runs_go_to_the_tree_unfinished_ones_to_theirs_and_are_replaced(tmp_path: Path) -> None:
     src, dest, wip = tmp_path / "src", tmp_path / "results", tmp_path / "unfinished"
     done, going = _run(src, "domino-smoke-s0", 3), _run(src, "domino-smoke-s1", 1, seed=1)
+    (done / "evaluate.json").write_text("")  # an interrupted `domino evaluate --json > evaluate.json`: not copied
     kept = {k.source.name: k for k in collect(src, dest, wip)}
     assert (kept["domino-smoke-s0"].target, kept["domino-smoke-s0"].finished) == (dest / "pendulum-m-l" / done.name, True)
     assert (kept["domino-smoke-s1"].target, kept["domino-smoke-s1"].done) == (wip / "pendulum-m-l" / going.name, 1)
     copied = sorted(str(p.relative_to(dest / "pendulum-m-l" / done.name)) for p in (dest / "pendulum-m-l" / done.name).rglob("*") if p.is_file())
     assert copied == ["config.yaml", "metrics.jsonl", "visualize/visualize.json"]  # no checkpoint, buffer or PNG
     assert all((dest / "pendulum-m-l" / done.name / f).read_bytes() == (done / f).read_bytes()
-               for f in SMALL_FILES if (done / f).exists())
+               for f in SMALL_FILES if (done / f).exists() and f != "evaluate.json")
     assert [r.seed for r in load_runs(dest)] == [0]  # what `domino report` reads
     # the unfinished run finishes: its copy moves to the tree and the unfinished tree is left empty of it
     (going / "metrics.jsonl").write_text((done / "metrics.jsonl").read_text())

@@ -55,7 +55,8 @@ def _check_target(k: Kept) -> None:
 
 
 def collect(source: Path, dest: Path, unfinished: Path | None = None) -> list[Kept]:
-    """Copy the small outputs of every run directory under ``source`` (any depth; ``_ray`` bookkeeping skipped) to
+    """Copy the small outputs of every run directory under ``source`` (any depth; ``_ray`` bookkeeping skipped; empty
+    files left out) to
     the same relative path under ``dest`` if finished, else under ``unfinished`` (skipped without one). A finished
     run's earlier copy under ``unfinished`` is removed. RunDirError before anything is written if a target holds
     another run or more iterations."""
@@ -72,8 +73,8 @@ def collect(source: Path, dest: Path, unfinished: Path | None = None) -> list[Ke
     for k in plan:
         _check_target(k)
     for k in plan:
-        for name in SMALL_FILES:
-            if (k.source / name).is_file():
+        for name in SMALL_FILES:  # an empty file (e.g. `domino evaluate --json > F` interrupted) is not an output
+            if (k.source / name).is_file() and (k.source / name).stat().st_size:
                 atomic_write_bytes(k.target / name, (k.source / name).read_bytes())
         stale = Path(unfinished) / k.source.relative_to(source) if unfinished is not None and k.finished else None
         if stale is not None and stale.resolve() != k.target.resolve():
