@@ -473,7 +473,7 @@ def test_paired_differences_are_same_seed_differences_by_hand(root: Path) -> Non
     row = next(line for line in text.splitlines() if line.startswith("| domino − tmcl |"))
     half = T_975[1] * n.std(ddof=1) / np.sqrt(2)
     interval = f"{n.mean():+.2f} [{n.mean() - half:+.2f}, {n.mean() + half:+.2f}]"
-    assert row == f"| domino − tmcl | 2 | {d.mean():.1f} ± {d.std():.1f} | {n.mean():.2f} ± {n.std():.2f} | {interval} | 1/2 |"
+    assert row == f"| domino − tmcl | 2 | {d.mean():.1f} ± {d.std():.1f} | {n.mean():.2f} ± {n.std():.2f} | {interval} | 1/2 / 1/2 |"
     # vanilla is at another budget (its own group, one seed): no "− vanilla" pairs in this one
     assert "− vanilla |" not in text
 
@@ -626,7 +626,7 @@ def test_rows_with_iterations_not_evaluated_are_scored_at_the_last_evaluated_one
     text = report(tmp_path, tmp_path / "out", reps=50)
     assert "| vanilla | 2 | – | 0.50 / 0.50 | 1.00 / 1.00 |" in text  # learning vs budget
     assert "| vanilla | 2 | – | -700.0 ± 0.0 | -200.0 ± 0.0 |" in text  # test return per iteration
-    assert "| tmcl − vanilla | 2 | 0.0 ± 0.0 | 0.00 ± 0.00 | +0.00 [+0.00, +0.00] | 0/2 |" in text
+    assert "| tmcl − vanilla | 2 | 0.0 ± 0.0 | 0.00 ± 0.00 | +0.00 [+0.00, +0.00] | 0/2 / 0/2 |" in text
 
 
 def test_scored_iteration_is_the_last_every_seed_evaluated() -> None:
@@ -669,7 +669,7 @@ def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None
     assert cells[5] == f"not reproduced ({interval('domino', 'tmcl')}, 0/3 seeds ahead)"
     assert cells[6] == f"not established: domino {interval('domino', 'vanilla')}"
     table = text[text.index("Paired differences"):]
-    assert f"| tmcl − vanilla | 3 | {1000 * 0.7 / 3:.1f} ± 47.1 | 0.23 ± 0.05 | {interval('tmcl', 'vanilla')} | 3/3 |" in table
+    assert f"| tmcl − vanilla | 3 | {1000 * 0.7 / 3:.1f} ± 47.1 | 0.23 ± 0.05 | {interval('tmcl', 'vanilla')} | 3/3 / 3/3 |" in table
 
 
 def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:

@@ -160,13 +160,15 @@ def _paired_table(group: Mapping[str, Any]) -> list[str]:
         d_ret, d_norm = diffs
         norm = "–" if d_norm is None else "{:.2f} ± {:.2f}".format(*_mean_std(d_norm))
         interval = "–" if d_norm is None else _interval_text(d_norm)
-        lines.append(f"| {a} − {b} | {len(d_ret)} | {_pm(_mean_std(d_ret))} | {norm} | {interval} "
-                     f"| {sum(d > 0 for d in d_ret)}/{len(d_ret)} |")
+        ahead = f"{sum(d > 0 for d in d_ret)}/{len(d_ret)}"  # by return; by normalised score where there is one
+        ahead = ahead if d_norm is None else f"{sum(d > 0 for d in d_norm)}/{len(d_norm)} / {ahead}"
+        lines.append(f"| {a} − {b} | {len(d_ret)} | {_pm(_mean_std(d_ret))} | {norm} | {interval} | {ahead} |")
     if not lines:
         return []
     return ["\nPaired differences at the last iteration (same seed; mean ± std over the seeds both rows have; the "
             "interval: the mean normalised difference's 95 % Student-t interval):\n",
-            "| pair | seeds | test return | test normalised mean | normalised: mean [95 % t interval] | seeds with a > b |",
+            "| pair | seeds | test return | test normalised mean | normalised: mean [95 % t interval] "
+            "| seeds with a > b: normalised / return |",
             "|---|---:|---:|---:|---:|---:|", *lines]
 
 
