@@ -632,16 +632,16 @@ def test_rows_with_iterations_not_evaluated_are_scored_at_the_last_evaluated_one
 def test_scored_iteration_is_the_last_every_seed_evaluated() -> None:
     """Evaluated iterations {1, 3, 4} and {1, 3} (unfinished): scored at 3; {4} and {1, 3} share none: at the
     earliest last evaluation (3), each run at its evaluation nearest before it, else its first."""
-    from domino.experiments.report.runs import Run, scored_index, scored_iteration
+    from domino.experiments.report.runs import Run, scored_records
 
     def run(n: int, done: set[int]) -> Run:
         records = [{"iteration": i, **({"test_return": 0.0} if i in done else {})} for i in range(n)]
         return Run(Path("r"), ENV, "vanilla", "demo", 0, (), records, {})
 
     a, b, c = run(5, {1, 3, 4}), run(4, {1, 3}), run(5, {4})
-    assert scored_iteration([a, b]) == 3 and [scored_index(r, 3) for r in (a, b)] == [3, 3]
-    assert scored_iteration([a]) == 4 and scored_index(a, 2) == 1
-    assert scored_iteration([c, b]) == 3 and [scored_index(r, 3) for r in (c, b)] == [4, 3]
+    assert scored_records([a, b]) == (3, [3, 3])
+    assert scored_records([a]) == (4, [4]) and scored_records([run(5, {1, 3})]) == (3, [3])
+    assert scored_records([c, b]) == (3, [4, 3])
 
 
 def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None:

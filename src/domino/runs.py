@@ -35,7 +35,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 import yaml
@@ -264,6 +264,11 @@ def read_metrics(run_dir: str | os.PathLike) -> list[dict]:
     """Every record of ``run_dir/metrics.jsonl`` (strict: RunDirError for a malformed line; a torn last line is
     not a record); [] where there is no file."""
     return scan_metrics(run_dir).records
+
+
+def evaluated(record: Mapping[str, Any]) -> bool:
+    """Whether a metrics record holds an evaluation (with ``eval.every`` > 1 some iterations have none)."""
+    return "test_return" in record
 
 
 def check_resume(m: MetricsFile, ckpt_iteration: int | None, iterations: int, restart_flag: str = "--restart") -> int:

@@ -247,14 +247,13 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
             train_s = time.perf_counter() - t0
             collect_return = float(np.mean([ep.rew.sum() for ep in new_eps]))
             t0 = time.perf_counter()  # evaluate on unseen confounders (test split) and on the train split
-            evaluation: dict[str, Any] = {}
+            evaluated = None
             if cfg.eval.evaluates(it, cfg.iterations):
                 bar.phase(it, "evaluate", eval_steps(cfg, len(test_settings)))
                 evaluated = evaluate_protocol(cfg, run.trainer, it, test_settings, envs_cache, bar.advance)
-                evaluation = evaluated.record(default_train_return=collect_return)
             eval_s = time.perf_counter() - t0
             t0 = time.perf_counter()
-            if evaluation:  # the plans of the test episodes: imagined vs real
+            if evaluated is not None:  # the plans of the test episodes: imagined vs real
                 test_check = _plan_check(cfg, run.trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
                                          C.episode_length(cfg.eval.episode_length, cfg.env))
                 diagnostics.update({f"test_{k}": v for k, v in test_check.items()})
@@ -265,7 +264,7 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
                 "episodes": len(run.store),
                 "wall_s": round(run.wall_before + time.perf_counter() - t_run, 3),
                 "collect_return": collect_return,
-                **evaluation,
+                **({} if evaluated is None else evaluated.record(default_train_return=collect_return)),
                 "collect_s": round(collect_s, 3),
                 "train_s": round(train_s, 3),
                 "eval_s": round(eval_s, 3),
@@ -487,7 +486,7 @@ class _Progress:
         if not self.enabled:
             return
         self._end_phase()
-        evaluated = "test_return" in record
+        evaluated = runs.evaluated(record)
         if self.tty:
             info = f"test {record['test_return']:.1f} train {record['train_return']:.1f}" if evaluated else ""
             self.progress.update(self.overall, completed=it + 1, info=info)

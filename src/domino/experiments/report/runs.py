@@ -12,7 +12,7 @@ import numpy as np
 import yaml
 
 from domino import config as C
-from domino.runs import read_metrics
+from domino.runs import evaluated, read_metrics
 
 BASELINE_METHODS = ("oracle", "random")  # reference rows, not competitors
 PRIVILEGED_METHODS = ("oracle-context",)  # sees the true confounders: a ceiling, never a competitor
@@ -124,24 +124,15 @@ def load_runs(source: Path | str | Iterable[Path | str], max_env_steps: int | No
     return sorted(runs, key=lambda r: (r.env, r.method, r.seed, str(r.path)))
 
 
-def evaluated(record: Mapping[str, Any]) -> bool:
-    """Whether a metrics record holds an evaluation (with ``eval.every`` > 1 some iterations have none)."""
-    return "test_return" in record
-
-
-def scored_iteration(runs: list[Run]) -> int:
-    """The iteration a row's seeds are scored at: the last one every run evaluated (``eval.every`` 1: the last
-    iteration every seed reached); where they share none (other schedules or lengths), the earliest of their
-    last evaluations (``scored_index`` then takes each run's evaluation nearest before it)."""
-    done = [{i for i, r in enumerate(run.records) if evaluated(r)} for run in runs]
-    common = set.intersection(*done)
-    return max(common) if common else min(max(d) for d in done)
-
-
-def scored_index(run: Run, iteration: int) -> int:
-    """The index of ``run``'s record scored at ``iteration``: its last evaluation at or before it (else its first)."""
-    done = [i for i, r in enumerate(run.records) if evaluated(r)]
-    return max((i for i in done if i <= iteration), default=done[0])
+def scored_records(runs: list[Run]) -> tuple[int, list[int]]:
+    """(the iteration a row's seeds are scored at, each run's index of the record scored there). The iteration:
+    the last one every run evaluated (``eval.every`` 1: the last iteration every seed reached); where they share
+    none (other schedules or lengths), the earliest of their last evaluations, each run then scored at its last
+    evaluation at or before it (else its first)."""
+    done = [[i for i, r in enumerate(run.records) if evaluated(r)] for run in runs]
+    common = set.intersection(*map(set, done))
+    it = max(common) if common else min(d[-1] for d in done)
+    return it, [max((i for i in d if i <= it), default=d[0]) for d in done]
 
 
 def run_dirs(root: Path | str) -> list[Path]:

@@ -21,12 +21,10 @@ from domino.experiments.report.runs import (
     _fmt_value,
     budget_text,
     eval_protocol,
-    evaluated,
     load_runs,
     method_label,
     planner_budget,
-    scored_index,
-    scored_iteration,
+    scored_records,
 )
 from domino.experiments.report.stats import (
     BOOTSTRAP_REPS,
@@ -37,6 +35,7 @@ from domino.experiments.report.stats import (
     aggregate_mean,
     stratified_bootstrap_ci,
 )
+from domino.runs import evaluated
 
 
 CEILINGS = ("mean", "best")  # how the oracle row's seeds make the normaliser's ceiling (``normalised_scores``)
@@ -110,8 +109,7 @@ def _baseline_command(agent: str, env: str, preset: str, budget: tuple, out_root
 
 
 def _method_entry(runs: list[Run], oracle: dict | None, random: dict | None, reps: int, seed: int) -> dict:
-    it = scored_iteration(runs)
-    index = [scored_index(r, it) for r in runs]
+    it, index = scored_records(runs)
     recs = [r.records[i] for r, i in zip(runs, index)]
     by_setting = defaultdict(list)
     for rec in recs:

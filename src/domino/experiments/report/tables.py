@@ -159,7 +159,7 @@ def _paired_table(group: Mapping[str, Any]) -> list[str]:
             continue
         d_ret, d_norm = diffs
         norm = "–" if d_norm is None else "{:.2f} ± {:.2f}".format(*_mean_std(d_norm))
-        interval = "–" if d_norm is None else _interval_text(d_norm)
+        interval = "–" if d_norm is None else _interval_text(paired_interval(d_norm))
         ahead = f"{sum(d > 0 for d in d_ret)}/{len(d_ret)}"  # by return; by normalised score where there is one
         ahead = ahead if d_norm is None else f"{sum(d > 0 for d in d_norm)}/{len(d_norm)} / {ahead}"
         lines.append(f"| {a} − {b} | {len(d_ret)} | {_pm(_mean_std(d_ret))} | {norm} | {interval} | {ahead} |")
@@ -304,9 +304,9 @@ SUITE_ORDER = (CONTEXT_BASE, "cadm", "tmcl", "ria", "mino", "domino")  # the pap
 CLAIM = ("domino", "tmcl")  # the paper's claim on each env: DOMINO >= T-MCL on unseen confounders
 
 
-def _interval_text(d: list[float]) -> str:
-    """``-0.40 [-1.39, +0.59]``: the mean paired difference and its 95 % Student-t interval."""
-    m, lo, hi = paired_interval(d)
+def _interval_text(interval: tuple[float, float, float]) -> str:
+    """``-0.40 [-1.39, +0.59]``: a mean paired difference and its 95 % Student-t interval (``paired_interval``)."""
+    m, lo, hi = interval
     return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
 
 
@@ -318,8 +318,8 @@ def _claim_text(rows: Mapping[str, Mapping[str, Any]], a: str, b: str) -> str:
     if diffs is None or diffs[1] is None:
         return "not measured"
     d = diffs[1]
-    _, lo, hi = paired_interval(d)
-    return f"{claim_verdict(lo, hi)} ({_interval_text(d)}, {sum(x > 0 for x in d)}/{len(d)} seeds ahead)"
+    interval = paired_interval(d)
+    return f"{claim_verdict(*interval[1:])} ({_interval_text(interval)}, {sum(x > 0 for x in d)}/{len(d)} seeds ahead)"
 
 
 def _contexts_text(rows: Mapping[str, Mapping[str, Any]]) -> str:
@@ -331,9 +331,10 @@ def _contexts_text(rows: Mapping[str, Mapping[str, Any]]) -> str:
                 and (d := _paired(rows[m], rows[CONTEXT_BASE])) is not None and d[1] is not None}
     if not measured:
         return "not measured"
-    verdicts = {m: claim_verdict(*paired_interval(d)[1:]) for m, d in measured.items()}
-    below = [f"{m} {_interval_text(measured[m])}" for m, v in verdicts.items() if v == "not reproduced"]
-    open_ = [f"{m} {_interval_text(measured[m])}" for m, v in verdicts.items() if v == "not established"]
+    intervals = {m: paired_interval(d) for m, d in measured.items()}
+    verdicts = {m: claim_verdict(*iv[1:]) for m, iv in intervals.items()}
+    below = [f"{m} {_interval_text(intervals[m])}" for m, v in verdicts.items() if v == "not reproduced"]
+    open_ = [f"{m} {_interval_text(intervals[m])}" for m, v in verdicts.items() if v == "not established"]
     unmeasured = sorted(set(others) - set(measured))
     if not below and not open_:
         return f"yes ({len(measured)} of {len(others)} methods measured" + (

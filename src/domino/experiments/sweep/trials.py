@@ -14,7 +14,7 @@ from domino import config as C
 from domino.envs import env_info
 from domino.experiments.sweep.config import Variant, _names, parse_seeds, ppo_method
 from domino.planning.oracle import NoTrueDynamicsError, has_true_dynamics
-from domino.runs import CONFIG, RunDirError, load_run_config, read_metrics, run_name
+from domino.runs import CONFIG, RunDirError, evaluated, load_run_config, read_metrics, run_name
 from domino.training.ppo import (
     build_ppo_config,
     list_ppo_presets,
@@ -171,7 +171,7 @@ def _same_run_dir(cfg: Any, alias_dir: Path) -> Path | None:
 def _holds(run_dir: Path, iterations: int) -> bool:
     """Whether ``run_dir``'s metrics hold ``iterations`` iterations, the last of them evaluated."""
     records = read_metrics(run_dir)
-    return len(records) >= iterations and "test_return" in records[iterations - 1]
+    return len(records) >= iterations and evaluated(records[iterations - 1])
 
 
 def _differing(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
