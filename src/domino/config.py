@@ -115,7 +115,7 @@ class EvalConfig:
     settings: str = "grid"  # one of domino.training.rollout.SETTING_MODES
     # evaluate after iterations every-1, 2·every-1, ... and the last (1 = after each). Nothing else depends on it:
     # the training, the collected data and the last iteration's numbers are the same for any value, so a run
-    # directory accepts another value (``run_identity``); a record of an iteration not evaluated has no test_* /
+    # directory accepts another value (``SCHEDULE_KEYS``); a record of an iteration not evaluated has no test_* /
     # train_return keys. For the cost: evaluation is about a third of a MuJoCo run's wall time at every = 1.
     every: int = 1
 
@@ -503,19 +503,29 @@ def from_dict(data: Mapping[str, Any]) -> RunConfig:
     return _assemble(scalars, sections)
 
 
+# The keys (section, name) that only schedule a run's evaluation: the training and the last iteration's numbers do
+# not depend on them, so a run directory, ``domino train --out`` and ``domino sweep`` accept another value.
+SCHEDULE_KEYS: tuple[tuple[str, str], ...] = (("eval", "every"),)
+
+
+def _unscheduled(d: Mapping[str, Any]) -> dict[str, Any]:
+    """A config dict (``to_dict``) with every ``SCHEDULE_KEYS`` entry set to None."""
+    out = dict(d)
+    for section, name in SCHEDULE_KEYS:
+        out[section] = {**(out.get(section) or {}), name: None}
+    return out
+
+
 def run_identity(d: Mapping[str, Any]) -> dict[str, Any]:
     """A config dict (``to_dict``) without what a run directory may change from one call to the next:
-    ``iterations`` (a run is extended) and ``eval.every`` (which iterations are evaluated: the training and the
-    last iteration's numbers do not depend on it)."""
-    return {**d, "iterations": None, "eval": {**(d.get("eval") or {}), "every": None}}
+    ``iterations`` (a run is extended) and the ``SCHEDULE_KEYS``."""
+    return _unscheduled({**d, "iterations": None})
 
 
 def same_run(a: RunConfig, b: RunConfig) -> bool:
-    """Whether two run configs are the same experiment bar the preset's name and the evaluation schedule
-    (``eval.every``: the same training, the same last iteration)."""
-    def bare(c: RunConfig) -> RunConfig:
-        return dataclasses.replace(c, preset="", eval=dataclasses.replace(c.eval, every=1))
-    return bare(a) == bare(b)
+    """Whether two run configs are the same experiment bar the preset's name and the ``SCHEDULE_KEYS`` (the same
+    training, the same last iteration)."""
+    return _unscheduled({**to_dict(a), "preset": ""}) == _unscheduled({**to_dict(b), "preset": ""})
 
 
 def preset_of(cfg: RunConfig) -> str | None:
