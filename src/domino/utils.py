@@ -55,6 +55,18 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def figure_png(fig: Any, dpi: int = 110) -> bytes:
+    """A matplotlib figure as PNG bytes (write them with ``atomic_write_bytes``); the figure is closed either way."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=dpi)
+    finally:
+        plt.close(fig)
+    return buf.getvalue()
+
+
 def append_jsonl(path: str | os.PathLike, record: dict) -> None:
     """Append one JSON line with a single write + fsync (a crash leaves whole lines only)."""
     line = (json.dumps(record, sort_keys=True) + "\n").encode()

@@ -47,7 +47,7 @@ from domino.planning.search import evaluations_per_step
 from domino.runs import RunDirError, load_checkpoint, load_run_config
 from domino.training.build import make_agent, make_trainer
 from domino.training.rollout import RolloutStats, evaluation_settings, rollout
-from domino.utils import atomic_write_text
+from domino.utils import atomic_write_bytes, atomic_write_text, figure_png
 
 OUT = "runs/bench/budget"  # the default output folder (``quick``: runs/bench/budget-quick)
 PAPER = {"kind": "cem", "population": 200, "horizon": 30, "iterations": 5, "elites": 50}
@@ -385,8 +385,7 @@ def plot(result: dict, path: str | Path) -> None:
         ax.set_ylabel("(R − R_rand) / (R_paper − R_rand)", fontsize=8)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    atomic_write_bytes(path, figure_png(fig))
 
 
 def write(result: dict, out: str | Path) -> None:

@@ -29,7 +29,6 @@ true MI; the decomposed sum is capped at N log K and needs only K ≥ max_i M_i 
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -41,7 +40,7 @@ import numpy as np
 import torch
 
 from domino.objectives import info_nce, info_nce_bound
-from domino.utils import atomic_write_bytes, atomic_write_text
+from domino.utils import atomic_write_bytes, atomic_write_text, figure_png
 
 DEFAULT_CARDINALITIES: tuple[int, ...] = (16, 16, 16)  # N = 3 confounders, I(u_i; T) = log 16 = 2.77 nats each
 DEFAULT_KS: tuple[int, ...] = tuple(2**j for j in range(1, 11))  # 2 … 1024
@@ -190,10 +189,7 @@ def plot(payload: dict[str, Any]) -> bytes:
                  fontsize=10)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return buf.getvalue()
+    return figure_png(fig)
 
 
 def write_outputs(payload: dict[str, Any], out: str | os.PathLike) -> None:

@@ -48,7 +48,6 @@ Numbers.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -67,7 +66,7 @@ from domino.runs import CHECKPOINT, VISUALIZE, RunDirError, derive_seed, load_ch
 from domino.training.build import make_agent, make_trainer
 from domino.training.loop import load_trainer_state
 from domino.training.rollout import make_envs, rollout
-from domino.utils import atomic_write_bytes, atomic_write_text, jsonable
+from domino.utils import atomic_write_bytes, atomic_write_text, figure_png, jsonable
 
 POLICIES = ("agent", "random")
 
@@ -472,11 +471,8 @@ def write_outputs(payload: dict[str, Any], embeddings: dict[str, dict[str, np.nd
     written = []
 
     def save(fig, name: str) -> None:
-        buf = io.BytesIO()
         fig.tight_layout()
-        fig.savefig(buf, format="png", dpi=90)
-        plt.close(fig)
-        atomic_write_bytes(out / name, buf.getvalue())
+        atomic_write_bytes(out / name, figure_png(fig, dpi=90))
         written.append(name)
 
     colour_of = np.asarray(colour_of)

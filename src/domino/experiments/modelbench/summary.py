@@ -3,7 +3,6 @@ and ``modelbench.{json,md,png}``."""
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from pathlib import Path
@@ -11,7 +10,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from domino.utils import atomic_write_bytes, atomic_write_text, jsonable
+from domino.utils import atomic_write_bytes, atomic_write_text, figure_png, jsonable
 
 ORACLE_METHOD = "oracle-context"
 _GRAD_TERMS = ["pred", "backward", "nce", "nce_traj", "nce_cross", "ria_dist", "ria_relation"]  # column order
@@ -260,10 +259,7 @@ def plot(payload: dict[str, Any]) -> bytes:
         ax.set_title(f"{lab} MSE (test)", fontsize=9)
     fig.suptitle(f"modelbench {payload['alias']}: mean ± std over {len(payload['seeds'])} seed(s)", fontsize=10)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return buf.getvalue()
+    return figure_png(fig)
 
 
 def write_outputs(payload: dict[str, Any], out: str | os.PathLike) -> None:

@@ -10,6 +10,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from domino.experiments.report.runs import Run, _curves, as_runs
+from domino.utils import atomic_write_bytes, figure_png
 
 CURVES = (("test_return", "test return (unseen confounders)"), ("train_return", "train-split return"),
           ("pred_error_test", "one-step prediction error (test split)"))
@@ -80,9 +81,7 @@ def plot_learning_curves(runs: Mapping[str, Path | Run | list[Path | Run]], out_
     if title or context:
         fig.suptitle(" — ".join(x for x in (title, context) if x), fontsize=11)
     fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
+    atomic_write_bytes(out_png, figure_png(fig))
     return out_png
 
 
@@ -125,9 +124,7 @@ def plot_pred_error(runs: Mapping[str, Path | Run | list[Path | Run]], out_png: 
                  fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
+    atomic_write_bytes(out_png, figure_png(fig))
     return out_png
 
 
