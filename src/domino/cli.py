@@ -279,24 +279,26 @@ def demo(
 
 @app.command()
 def bench(
-    only: Optional[str] = typer.Option(None, "--only", help="envs, planning, budget or ppo (default: envs and planning)."),
+    only: Optional[str] = typer.Option(None, "--only", help="envs, planning, training, budget or ppo (default: envs and planning)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (noisier)."),
     run_dir: Optional[Path] = typer.Option(None, "--run", help="budget: also plan with this run directory's trained model."),
 ) -> None:
-    """Speed benchmarks: env steps/s vs bare mj_step, and CEM planning vs the matmul floor; `--only budget`:
+    """Speed benchmarks: env steps/s vs bare mj_step, and CEM planning vs the matmul floor; `--only training`: the
+    model update's gradient step vs its matmul floor (vanilla, T-MCL, DOMINO at preset mujoco); `--only budget`:
     the oracle's return vs model evaluations per step for CEM and iCEM (writes runs/bench/budget/, --quick: budget-quick/)."""
-    valid = ("envs", "planning", "budget", "ppo")
+    valid = ("envs", "planning", "training", "budget", "ppo")
     if only is not None and only not in valid:
         _fail(ValueError(f"unknown benchmark {only!r}; valid: {', '.join(valid)}"))
     import importlib
 
-    quick_args = {"envs": {"steps": 300, "repeats": 1}, "planning": {"quick": True}, "budget": {"quick": True},
-                  "ppo": {"quick": True}}
-    extra = {"envs": {}, "planning": {}, "budget": {"run_dir": run_dir, "log": lambda m: typer.echo(m, err=True)}, "ppo": {}}
+    quick_args = {"envs": {"steps": 300, "repeats": 1}, "planning": {"quick": True}, "training": {"quick": True},
+                  "budget": {"quick": True}, "ppo": {"quick": True}}
+    extra = {"envs": {}, "planning": {}, "training": {},
+             "budget": {"run_dir": run_dir, "log": lambda m: typer.echo(m, err=True)}, "ppo": {}}
     results = {}
     for name in valid:
-        if only == name or (only is None and name in ("envs", "planning")):  # budget / ppo (minutes) only when asked
+        if only == name or (only is None and name in ("envs", "planning")):  # the others (minutes) only when asked
             module = importlib.import_module(f"domino.bench.{name}")
             try:
                 results[name] = module.run(**(quick_args[name] if quick else {}), **extra[name])
