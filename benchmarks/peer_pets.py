@@ -118,7 +118,7 @@ def loop_seed(*parts: int) -> int:
 
 
 def random_train_settings(env_id: str, count: int, seed: int) -> list[dict]:
-    """= ``domino.training.loop._random_train_settings`` (private there): ``count`` train-split confounder draws."""
+    """= ``domino.training.evaluation.random_train_settings``: ``count`` train-split confounder draws."""
     from domino.envs.confounders import draw
     from domino.envs.registry import env_class
 
@@ -128,7 +128,7 @@ def random_train_settings(env_id: str, count: int, seed: int) -> list[dict]:
 
 
 def eval_plan(env_id: str, seed: int, iteration: int) -> dict[str, list]:
-    """The evaluation episodes after ``iteration`` as ``domino.training.loop.evaluate_protocol`` runs them:
+    """The evaluation episodes after ``iteration`` as ``domino.training.evaluation.evaluate_protocol`` runs them:
     per split, (setting, reset seed) pairs; the test split's corners once each, 4 train-split draws."""
     from domino.training.rollout import evaluation_settings
 

@@ -12,7 +12,8 @@ from domino.cli import app
 from domino.envs.classic import PENDULUM_MAX_TORQUE
 from domino.experiments.baseline import run_baseline
 from domino.runs import read_metrics
-from domino.training.loop import evaluate_run, train
+from domino.training.evaluation import evaluate_run
+from domino.training.loop import train
 
 runner = CliRunner()
 LEARNED_KEYS = {"iteration", "env_steps", "wall_s", "train_return", "train_return_by_setting", "test_return",

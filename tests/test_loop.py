@@ -9,7 +9,8 @@ import yaml
 from domino import config as C
 from domino.data import TrajectoryStore
 from domino.runs import RunDirError, load_checkpoint, read_metrics
-from domino.training.loop import TIMING_KEYS, evaluate_run, train
+from domino.training.evaluation import evaluate_run
+from domino.training.loop import TIMING_KEYS, train
 
 TIMING = TIMING_KEYS
 REQUIRED = {"iteration", "env_steps", "wall_s", "train_return", "test_return", "test_return_by_setting",
@@ -42,7 +43,7 @@ def test_tiny_run_of_every_method_makes_a_valid_run_dir(tmp_path, method):
     # the last line's evaluation, replayed from the checkpoint: the same test returns and the one-step error of
     # the trained model on exactly those test-split episodes
     from domino.training.build import make_trainer
-    from domino.training.loop import evaluate_protocol
+    from domino.training.evaluation import evaluate_protocol
     from domino.training.rollout import evaluation_settings
 
     trainer = make_trainer(cfg)
@@ -125,6 +126,7 @@ def test_bad_run_dirs(tmp_path):
 
 
 def test_oracle_context_run_gets_the_envs_confounders(tmp_path, monkeypatch):
+    import domino.training.evaluation as evaluation
     import domino.training.loop as loop
     from domino.planning import MPCAgent
 
@@ -140,7 +142,8 @@ def test_oracle_context_run_gets_the_envs_confounders(tmp_path, monkeypatch):
         return eps
 
     real_rollout = loop.rollout
-    monkeypatch.setattr(loop, "rollout", spy)
+    monkeypatch.setattr(loop, "rollout", spy)  # collection
+    monkeypatch.setattr(evaluation, "rollout", spy)  # evaluation
     run = tmp_path / "run"
     records = train(smoke("oracle-context"), run, progress=False, log=lambda m: None)
     assert [r["iteration"] for r in records] == [0, 1]
@@ -164,7 +167,7 @@ def test_oracle_context_width_is_the_envs_number_of_confounders():
 
 
 def test_evaluation_settings_grid_corners_and_the_release_groups():
-    from domino.training.loop import evaluate_agent
+    from domino.training.evaluation import evaluate_agent
     from domino.training.rollout import evaluation_settings, setting_key
 
     grid = evaluation_settings("pendulum-m-l", "test", "grid")

@@ -33,13 +33,13 @@ peer = _load()
 # ---------------------------------------------------------------------------------------------------
 def test_seeds_and_train_settings_are_our_loops():
     from domino import config as C
-    from domino.training import loop
+    from domino.training import evaluation, loop
 
     for parts in [(0, 4), (0, 1, 3), (7, 2, 5), (0, 1, 2, 9), (123, 0, 1, 0)]:
         assert peer.loop_seed(*parts) == loop._seed(*parts)
     cfg = C.build_config("halfcheetah-m-d", "vanilla", "paper-model", 0)
     for seed in (0, 1, 2):
-        assert peer.random_train_settings(CHEETAH, 4, peer.loop_seed(seed, 4)) == loop._random_train_settings(
+        assert peer.random_train_settings(CHEETAH, 4, peer.loop_seed(seed, 4)) == evaluation.random_train_settings(
             cfg, 4, loop._seed(seed, 4))
 
 

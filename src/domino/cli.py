@@ -167,7 +167,7 @@ def evaluate(
     """
     try:
         from domino.config import parse_overrides
-        from domino.training.loop import evaluate_run
+        from domino.training.evaluation import evaluate_run
 
         result = evaluate_run(run_dir, split, episodes, seed=seed, overrides=parse_overrides(overrides or []))
     except _user_errors() as exc:

@@ -20,7 +20,7 @@ from domino import config as C
 from domino import runs
 from domino.planning.oracle import NoTrueDynamicsError, has_true_dynamics
 from domino.runs import METRICS, prepare_run_dir, read_metrics
-from domino.training.loop import eval_steps, evaluate_protocol
+from domino.training.evaluation import eval_steps, evaluate_protocol
 from domino.training.rollout import evaluation_settings
 from domino.utils import atomic_write_text
 

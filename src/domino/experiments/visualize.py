@@ -63,8 +63,7 @@ from domino.data import TrajectoryStore
 from domino.envs.registry import env_class
 from domino.experiments.modelbench import centroid_accuracy, context_groups, probe_data, r2_matrix
 from domino.runs import CHECKPOINT, VISUALIZE, RunDirError, derive_seed, load_checkpoint, load_run_config
-from domino.training.build import make_agent, make_trainer
-from domino.training.loop import load_trainer_state
+from domino.training.build import load_trainer_state, make_agent, make_trainer
 from domino.training.rollout import make_envs, rollout
 from domino.utils import atomic_write_bytes, atomic_write_text, figure_png, jsonable
 

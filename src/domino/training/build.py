@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Sequence
 
 import gymnasium as gym
@@ -11,6 +12,7 @@ from domino.envs import env_dims, get_model_spec, get_reward_fn, get_termination
 from domino.envs.registry import env_class
 from domino.planning import MPCAgent, RandomAgent
 from domino.planning.oracle import OracleAgent
+from domino.runs import RunDirError
 from domino.training.trainer import Trainer
 from domino.utils import seed_everything
 
@@ -39,3 +41,16 @@ def make_agent(cfg: C.RunConfig, trainer, num_envs: int, seed: int, random: bool
         return RandomAgent(act_dim=act_dim, num_envs=num_envs, seed=seed)
     return MPCAgent.from_config(trainer.world_model, get_reward_fn(cfg.env), get_termination_fn(cfg.env),
                                 cfg.planner, num_envs=num_envs, act_dim=act_dim, seed=seed)
+
+
+def load_trainer_state(trainer, ckpt: dict, path: os.PathLike | str) -> None:
+    """The checkpoint's trainer state into ``trainer``; RunDirError for a checkpoint of another kind or config."""
+    if ckpt.get("kind") == "ppo" or not isinstance(ckpt.get("trainer"), dict) or "num_episodes" not in ckpt:
+        raise RunDirError(f"{path} is not a model-based checkpoint (made by another command); rerun with --restart "
+                          f"to start over")
+    try:
+        trainer.load_state_dict(ckpt["trainer"])
+    except Exception as exc:  # noqa: BLE001  (shapes, keys: a checkpoint of another run)
+        raise RunDirError(f"checkpoint {path} does not fit this run's config (its state does not load into this "
+                          f"{trainer.config.method} model, {type(exc).__name__}); it belongs to another run: rerun "
+                          f"with --restart to start over") from exc

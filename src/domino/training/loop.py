@@ -4,148 +4,25 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import numpy as np
 import torch
 
 from domino import config as C
+from domino import runs
 from domino.data import Episode, TrajectoryStore
-from domino.envs import env_info
-from domino.envs.confounders import draw
-from domino.envs.registry import env_class
-from domino.training import instruments, ppo
-from domino.training.build import make_agent, make_trainer
-from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout, setting_key
+from domino.runs import BUFFER, CHECKPOINT, METRICS, TB, RunDirError, load_checkpoint, prepare_run_dir
+from domino.runs import derive_seed as _seed
+from domino.training.build import load_trainer_state, make_agent, make_trainer
+from domino.training.evaluation import eval_steps, evaluate_protocol, plan_check
+from domino.training.progress import LoopProgress
+from domino.training.rollout import RolloutStats, evaluation_settings, make_envs, rollout
 from domino.utils import append_jsonl, atomic_torch_save, seed_everything
 
-
-from domino import runs
-from domino.runs import (  # noqa: F401  (the run-directory contract; re-exported for older importers)
-    BUFFER,
-    CHECKPOINT,
-    CONFIG,
-    METRICS,
-    TB,
-    RunDirError,
-    load_checkpoint,
-    load_run_config,
-    prepare_run_dir,
-    read_metrics,
-)
-from domino.runs import derive_seed as _seed
-
-
-# ----------------------------------------------------------------------------------------------
-# building blocks shared by `train` and `evaluate`
-# ----------------------------------------------------------------------------------------------
-@dataclass
-class EvalResult:
-    mean_return: float
-    by_setting: dict[str, float]
-    episodes: list[Episode]
-    steps: int
-    plan_ms_per_step: float
-
-
-def evaluate_agent(cfg: C.RunConfig, trainer, split: str, episodes_per_setting: int, seed: int,
-                   settings: list[dict] | None = None, on_step: Callable[[int], None] | None = None,
-                   envs_cache: dict | None = None) -> EvalResult:
-    """Return per setting: every setting of ``split`` × ``episodes_per_setting``, all planned in one batch."""
-    steps = C.episode_length(cfg.eval.episode_length, cfg.env)
-    settings = settings if settings is not None else evaluation_settings(cfg.env, split, cfg.eval.settings)
-    fixed = [s for s in settings for _ in range(episodes_per_setting)]
-    key = (split, steps, tuple(tuple(sorted(f.items())) for f in fixed))  # envs are pinned to their settings
-    envs = (envs_cache or {}).get(key) or make_envs(cfg.env, split, len(fixed), steps, fixed)
-    if envs_cache is not None:
-        envs_cache[key] = envs
-    agent = make_agent(cfg, trainer, len(envs), seed, envs=envs)
-    stats = RolloutStats()
-    eps = rollout(envs, agent, steps, [_seed(seed, i) for i in range(len(envs))], stats, on_step)
-    by: dict[str, list[float]] = {}
-    for setting, ep in zip(fixed, eps):  # pinned settings: the episode's env_key; groups: e.g. mass=low,length=high
-        pinned = not any(isinstance(v, (tuple, list)) for v in setting.values())
-        by.setdefault(ep.env_key if pinned else setting_key(cfg.env, setting, split), []).append(float(ep.rew.sum()))
-    by_setting = {k: float(np.mean(v)) for k, v in by.items()}
-    return EvalResult(float(np.mean([ep.rew.sum() for ep in eps])), by_setting, eps, stats.steps,
-                      stats.plan_ms_per_step)
-
-
-@dataclass
-class Evaluated:
-    """One evaluation of the protocol: test split (every setting), train split (fixed random draws)."""
-
-    test: EvalResult
-    train: EvalResult | None
-    pred_error_test: float | None
-
-    def record(self, default_train_return: float | None = None) -> dict[str, Any]:
-        """The metrics keys of one iteration's evaluation."""
-        return {
-            "train_return": self.train.mean_return if self.train else default_train_return,
-            "train_return_by_setting": self.train.by_setting if self.train else {},
-            "test_return": self.test.mean_return,
-            "test_return_by_setting": self.test.by_setting,
-            "pred_error_test": self.pred_error_test,
-            "eval_plan_ms_per_step": round(self.test.plan_ms_per_step, 3),
-        }
-
-
-def eval_steps(cfg: C.RunConfig, num_test_settings: int) -> int:
-    """Env steps of one evaluation (for progress bars)."""
-    episodes = num_test_settings * cfg.eval.episodes_per_setting + cfg.eval.train_episodes
-    return episodes * C.episode_length(cfg.eval.episode_length, cfg.env)
-
-
-def evaluate_protocol(cfg: C.RunConfig, trainer, it: int, test_settings: list[dict], envs_cache: dict | None = None,
-                      on_step: Callable[..., None] | None = None) -> Evaluated:
-    """The evaluation after iteration ``it``: every test setting × ``eval.episodes_per_setting`` (reset seeds
-    vary with ``it``) and ``eval.train_episodes`` train-split settings drawn once per run seed (the same
-    settings at every iteration and for the oracle/random rows, so train-split returns compare per setting)."""
-    advance = on_step or (lambda n: None)
-    per = len(test_settings) * cfg.eval.episodes_per_setting
-    test = evaluate_agent(cfg, trainer, "test", cfg.eval.episodes_per_setting, _seed(cfg.seed, it, 3),
-                          test_settings, on_step=lambda n: advance(n * per), envs_cache=envs_cache)
-    train_eval = None
-    n_train = cfg.eval.train_episodes
-    if n_train:
-        settings = _random_train_settings(cfg, n_train, _seed(cfg.seed, 4))
-        train_eval = evaluate_agent(cfg, trainer, "train", 1, _seed(cfg.seed, it, 5), settings,
-                                    on_step=lambda n: advance(n * n_train))
-    pred_error = None if trainer is None else trainer.one_step_error(TrajectoryStore(test.episodes))
-    return Evaluated(test, train_eval, pred_error)
-
-
-def _random_train_settings(cfg: C.RunConfig, count: int, seed: int) -> list[dict]:
-    """``count`` confounder draws from the train split (the train-split evaluation episodes)."""
-    sets = env_class(cfg.env).space.resolve("train")
-    rng = np.random.default_rng(seed)
-    return [draw(sets, rng) for _ in range(count)]
-
-
-# ----------------------------------------------------------------------------------------------
-# the run directory (the contract: domino.runs)
-# ----------------------------------------------------------------------------------------------
-def load_trainer_state(trainer, ckpt: dict, path: Path) -> None:
-    """The checkpoint's trainer state into ``trainer``; RunDirError for a checkpoint of another kind or config."""
-    if ckpt.get("kind") == "ppo" or not isinstance(ckpt.get("trainer"), dict) or "num_episodes" not in ckpt:
-        raise RunDirError(f"{path} is not a model-based checkpoint (made by another command); rerun with --restart "
-                          f"to start over")
-    try:
-        trainer.load_state_dict(ckpt["trainer"])
-    except Exception as exc:  # noqa: BLE001  (shapes, keys: a checkpoint of another run)
-        raise RunDirError(f"checkpoint {path} does not fit this run's config (its state does not load into this "
-                          f"{trainer.config.method} model, {type(exc).__name__}); it belongs to another run: rerun "
-                          f"with --restart to start over") from exc
-
-
-# ----------------------------------------------------------------------------------------------
-# Algorithm 1
-# ----------------------------------------------------------------------------------------------
 # the metrics keys that are wall-clock measurements (they differ between otherwise identical runs)
 TIMING_KEYS = frozenset({"wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "plan_s",
                          "eval_plan_ms_per_step", "instrument_s"})
@@ -230,7 +107,7 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
     test_settings = evaluation_settings(cfg.env, "test", cfg.eval.settings)
     envs_cache: dict = {}
     writer = _tensorboard(run_dir / TB)
-    bar = _Progress(enabled=progress, cfg=cfg, start=run.start, log=log)
+    bar = LoopProgress(enabled=progress, cfg=cfg, start=run.start, log=log)
     t_run = time.perf_counter()
     try:
         for it in range(run.start, cfg.iterations):
@@ -254,7 +131,7 @@ def _train(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable[[str],
             eval_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             if evaluated is not None:  # the plans of the test episodes: imagined vs real
-                test_check = _plan_check(cfg, run.trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
+                test_check = plan_check(cfg, run.trainer, evaluated.test.episodes, _seed(cfg.seed, it, 7),
                                          C.episode_length(cfg.eval.episode_length, cfg.env))
                 diagnostics.update({f"test_{k}": v for k, v in test_check.items()})
             diagnostics["instrument_s"] = round(instrument_s + time.perf_counter() - t0, 3)
@@ -287,8 +164,11 @@ def _acts_randomly(cfg: C.RunConfig, it: int) -> bool:
     return it == 0 and cfg.collect.random_first_iteration
 
 
+_ESTIMATE_AFTER = 5  # control steps of the first planning iteration timed before the per-iteration estimate
+
+
 def _collect(run: _Run, it: int, envs: list, length: int, num_test_settings: int,
-             bar: "_Progress") -> tuple[list[Episode], RolloutStats]:
+             bar: LoopProgress) -> tuple[list[Episode], RolloutStats]:
     """Algorithm 1's collection: ``collect.episodes`` train-split episodes (u ~ p_train at every reset) acted by
     CEM-MPC with the context (uniform random actions in iteration 0), batched over the envs; saved to the buffer."""
     cfg, store = run.cfg, run.store
@@ -319,7 +199,7 @@ def _collect(run: _Run, it: int, envs: list, length: int, num_test_settings: int
     return new_eps, stats
 
 
-def _update_model(run: _Run, bar: "_Progress", it: int, diagnostics: dict[str, Any]) -> list[dict[str, float]]:
+def _update_model(run: _Run, bar: LoopProgress, it: int, diagnostics: dict[str, Any]) -> list[dict[str, float]]:
     """Train encoder + model on the whole store; the training instruments go into ``diagnostics``."""
     trainer = run.trainer
     bar.phase(it, "train", trainer.config.epochs)
@@ -356,18 +236,12 @@ def _crash_point(boundary: str, it: int, before: Callable[[], None] | None = Non
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-def _plan_check(cfg: C.RunConfig, trainer, episodes: list[Episode], seed: int, time_limit: int) -> dict[str, Any]:
-    """``instruments.plan_check`` of the loop's MPC agent on the trainer's model (a fresh agent seeded ``seed``)."""
-    agent = make_agent(cfg, trainer, len(episodes), seed)
-    return instruments.plan_check(agent, episodes, time_limit, env_info(cfg.env).reward_dims)
-
-
 def _fresh_data_instruments(cfg: C.RunConfig, trainer, episodes: list[Episode], it: int,
                             time_limit: int) -> dict[str, Any]:
     """The model that planned ``episodes`` (not trained on them yet) scored on them: imagined vs real return and
     k-step errors of its plans (``plan_*``, ``kstep_*``), one-step NLL and MSE (``fresh_nll``, ``fresh_one_step_mse``)."""
     fresh = TrajectoryStore(episodes)
-    return {**_plan_check(cfg, trainer, episodes, _seed(cfg.seed, it, 6), time_limit),
+    return {**plan_check(cfg, trainer, episodes, _seed(cfg.seed, it, 6), time_limit),
             "fresh_nll": trainer.heldout_nll(fresh), "fresh_one_step_mse": trainer.one_step_error(fresh)}
 
 
@@ -402,164 +276,3 @@ def _log_tensorboard(writer, record: dict) -> None:
     for key, value in record.get("test_return_by_setting", {}).items():
         writer.add_scalar(f"test_return_by_setting/{key}", value, record["iteration"])
     writer.flush()
-
-
-_ESTIMATE_AFTER = 5  # control steps of the first planning iteration timed before the per-iteration estimate
-
-
-class _Progress:
-    """Progress of ``train``: a rich bar in a terminal; one plain line per phase and iteration otherwise.
-
-    Iterations are numbered from 0, as in metrics.jsonl (``iteration 9`` is the 10th and last of 10).
-    """
-
-    def __init__(self, enabled: bool, cfg: C.RunConfig, start: int, log: Callable[[str], None] = print) -> None:
-        self.enabled, self.cfg, self.log = enabled, cfg, log
-        self.tty = enabled and sys.stderr.isatty()
-        self.task = None
-        self.name, self.unit, self.info = "", "", ""
-        self.t_start, self.start = time.perf_counter(), start
-        if not self.tty:
-            return
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-        self.progress = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
-            console=Console(stderr=True),
-        )
-        self.progress.start()
-        self.overall = self.progress.add_task(f"{cfg.method} {env_info(cfg.env).alias} iterations done",
-                                              total=cfg.iterations, completed=start, rate="", info="")
-
-    def message(self, text: str) -> None:
-        if self.tty:
-            self.progress.console.print(text, soft_wrap=True)  # never wrap (paths stay whole)
-        elif self.enabled:
-            self.log(text)
-
-    def _end_phase(self) -> None:
-        if not self.enabled or not self.name:
-            return
-        if self.tty:
-            self.progress.remove_task(self.task)
-        else:
-            dt = time.perf_counter() - self.t0
-            self.log(f"iteration {self.it} {self.name}: {self.count} {self.unit} in {dt:.1f} s "
-                     f"({self.count / max(dt, 1e-9):.1f} {self.unit}/s){' ' + self.info if self.info else ''}")
-        self.name = ""
-
-    def phase(self, it: int, name: str, total: int) -> None:
-        if not self.enabled:
-            return
-        self._end_phase()
-        self.it, self.name, self.unit, self.info = it, name, "epochs" if name == "train" else "env steps", ""
-        self.t0, self.count = time.perf_counter(), 0
-        if self.tty:
-            last = self.cfg.iterations - 1
-            self.task = self.progress.add_task(f"  iteration {it} (of 0-{last}) {name}", total=total, rate="", info="")
-
-    def advance(self, n: int, **info: float) -> None:
-        if not self.enabled or not self.name:
-            return
-        self.count += n
-        self.info = " ".join(f"{k}={v:.3g}" for k, v in info.items())
-        if self.tty:
-            rate = self.count / max(time.perf_counter() - self.t0, 1e-9)
-            self.progress.update(self.task, advance=n, rate=f"{rate:7.1f} {self.unit}/s", info=self.info)
-
-    def estimate(self, seconds_per_env_step: float, env_steps_per_iteration: int) -> None:
-        """Say how long an iteration's planning will take, from the first timed control steps; warn past an hour."""
-        if not self.enabled:
-            return
-        minutes = seconds_per_env_step * env_steps_per_iteration / 60.0
-        text = (f"planning: {1e3 * seconds_per_env_step:.1f} ms per env step -> about {minutes:.1f} min of planning "
-                f"per iteration ({env_steps_per_iteration} env steps of collection + evaluation; training comes on top)")
-        if minutes > 60 and self.cfg.device == "cpu":
-            text += (f"; WARNING: over an hour per iteration on CPU (preset {self.cfg.preset!r}): "
-                     "consider --preset fast, or a GPU with --set device=cuda")
-        self.message(text)
-
-    def done(self, it: int, record: dict) -> None:
-        if not self.enabled:
-            return
-        self._end_phase()
-        evaluated = runs.evaluated(record)
-        if self.tty:
-            info = f"test {record['test_return']:.1f} train {record['train_return']:.1f}" if evaluated else ""
-            self.progress.update(self.overall, completed=it + 1, info=info)
-        left = self.cfg.iterations - 1 - it
-        per_it = (time.perf_counter() - self.t_start) / (it + 1 - self.start)
-        eta = f", ETA {left * per_it / 60:.1f} min for the {left} iteration(s) left" if left else ""
-        numbers = (f"test_return {record['test_return']:.2f}  train_return {record['train_return']:.2f}  "
-                   f"pred_error_test {record['pred_error_test']:.4g}" if evaluated
-                   else f"not evaluated (eval.every {self.cfg.eval.every})")
-        self.message(
-            f"iteration {it} (of 0-{self.cfg.iterations - 1}) done: {numbers}  ({record['collect_s']:.0f}s collect, "
-            f"{record['train_s']:.0f}s train, {record['eval_s']:.0f}s eval){eta}"
-        )
-
-    def close(self) -> None:
-        if self.tty:
-            self.progress.stop()
-
-
-EVAL_OVERRIDABLE = ("planner.", "eval.", "torch_threads", "device")  # what a checkpoint leaves open at evaluation
-
-
-def evaluate_run(run_dir: str | Path, split: str = "test", episodes: int | None = None, seed: int = 12345,
-                 progress: bool = False, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Evaluate a run directory's last checkpoint on ``split`` (every setting); a JSON-able summary.
-
-    ``overrides``: ``planner.*`` / ``eval.*`` values (``{"planner.horizon": 30}``) to plan with the trained model
-    under another planner budget; the model, method and env are the checkpoint's (ConfigError otherwise)."""
-    run_dir = Path(run_dir)
-    if ppo.is_ppo_run(run_dir):  # `kind: ppo` in config.yaml: a `domino train-ppo` run
-        if overrides:
-            raise C.ConfigError("--set applies to model-based runs only (a PPO policy has no planner)")
-        return ppo.evaluate_ppo_run(run_dir, split, episodes, seed, progress)
-    cfg = _with_overrides(load_run_config(run_dir), overrides or {})
-    if split not in ("test", "train"):
-        raise RunDirError(f"unknown split {split!r}; valid splits: test, train")
-    C.check_device(cfg.device)
-    torch.set_num_threads(cfg.torch_threads)
-    if C.is_baseline(cfg.method):  # oracle / random: no model to load
-        trainer, iteration = None, 0
-    else:
-        ckpt = load_checkpoint(run_dir)
-        if ckpt is None:
-            raise RunDirError(f"{str(run_dir)!r} has no checkpoint yet (no completed iteration)")
-        trainer = make_trainer(cfg)
-        load_trainer_state(trainer, ckpt, run_dir / CHECKPOINT)
-        iteration = ckpt["iteration"]
-    n = episodes if episodes is not None else cfg.eval.episodes_per_setting
-    if n < 1:
-        raise RunDirError(f"--episodes must be >= 1, got {n}")
-    result = evaluate_agent(cfg, trainer, split, n, seed)
-    return {
-        "run_dir": str(run_dir), "env": cfg.env, "method": cfg.method, "iteration": iteration,
-        "split": split, "episodes_per_setting": n, "overrides": dict(overrides or {}), "mean_return": result.mean_return,
-        "return_by_setting": result.by_setting,
-        "pred_error": None if trainer is None else trainer.one_step_error(TrajectoryStore(result.episodes)),
-        "instruments": None if trainer is None else _plan_check(cfg, trainer, result.episodes, seed,
-                                                                C.episode_length(cfg.eval.episode_length, cfg.env)),
-    }
-
-
-def _with_overrides(cfg: C.RunConfig, overrides: Mapping[str, Any]) -> C.RunConfig:
-    """``cfg`` with planner/eval values replaced, validated like a fresh config (``C.from_dict``)."""
-    closed = [k for k in overrides if not k.startswith(EVAL_OVERRIDABLE)]
-    if closed:
-        raise C.ConfigError(f"cannot override {', '.join(closed)} at evaluation: the checkpoint fixes the model, "
-                            f"method and env; planner.*, eval.*, torch_threads and device can be set")
-    data = C.to_dict(cfg)
-    for key, value in overrides.items():
-        section, _, name = key.partition(".")
-        if name:
-            data[section] = {**data[section], name: value}
-        else:
-            data[key] = value
-    return C.from_dict(data)
-

@@ -73,7 +73,7 @@ class Evaluator:
 def evaluate_ppo_run(run_dir: str | Path, split: str = "test", episodes: int | None = None, seed: int = 12345,
                      progress: bool = False) -> dict[str, Any]:
     """``domino evaluate`` for a PPO run: its last checkpoint on ``split`` (every setting); the same keys as
-    ``domino.training.loop.evaluate_run`` (``pred_error`` is None: there is no world model)."""
+    ``domino.training.evaluation.evaluate_run`` (``pred_error`` is None: there is no world model)."""
     run_dir = Path(run_dir)
     cfg = load_ppo_config(run_dir)
     if split not in ("test", "train"):
