@@ -130,19 +130,19 @@ def test_truncated_checkpoint_is_one_error_line_and_leaves_the_run_alone(finishe
 
 
 def test_nan_loss_is_one_error_line_then_a_clean_rerun(tmp_path, monkeypatch):
-    import domino.training.trainer as trainer_mod
+    import domino.training.terms as terms_mod
     from domino import config as C
     from domino.runs import read_metrics
     from domino.training.loop import train
 
-    real = trainer_mod.gaussian_nll
-    monkeypatch.setattr(trainer_mod, "gaussian_nll", lambda *a, **k: real(*a, **k) * float("nan"))  # a NaN in L_pred
+    real = terms_mod.gaussian_nll
+    monkeypatch.setattr(terms_mod, "gaussian_nll", lambda *a, **k: real(*a, **k) * float("nan"))  # a NaN in L_pred
     out = tmp_path / "run"
     assert _error_line(_train(out, "--set", "iterations=2")) == (
         "error: loss_pred is nan at epoch 1 of training call 1 (method vanilla, lr 0.0001); "
         "lower model.lr or check the data for inf/nan")
     assert not (out / "checkpoint.pt").exists() and read_metrics(out) == []  # iteration 0 never completed
-    monkeypatch.setattr(trainer_mod, "gaussian_nll", real)
+    monkeypatch.setattr(terms_mod, "gaussian_nll", real)
     res = run("train", "--out", str(out), "--no-progress")  # the saved config, iteration 0 redone from scratch
     assert res.exit_code == 0, res.output
     ref = train(C.build_config("pendulum-m-l", "vanilla", "smoke", 0, C.parse_overrides(

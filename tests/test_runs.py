@@ -236,14 +236,14 @@ def test_a_failed_extend_leaves_config_yaml_unchanged(copy, monkeypatch):
     assert (out / "config.yaml").read_bytes() == config
     episode.write_bytes(data)
     # the first new iteration fails (a NaN loss): nothing ran to completion, config.yaml still says 3
-    import domino.training.trainer as trainer_mod
+    import domino.training.terms as terms_mod
 
-    real = trainer_mod.gaussian_nll
-    monkeypatch.setattr(trainer_mod, "gaussian_nll", lambda *a, **k: real(*a, **k) * float("nan"))
+    real = terms_mod.gaussian_nll
+    monkeypatch.setattr(terms_mod, "gaussian_nll", lambda *a, **k: real(*a, **k) * float("nan"))
     res = run("train", "--out", out, "--no-progress", "--set", "iterations=5")
     assert res.exit_code == 2 and "error: loss_pred is nan" in res.stderr.splitlines()[-1], res.output
     assert (out / "config.yaml").read_bytes() == config and len(read_metrics(out)) == 3
-    monkeypatch.setattr(trainer_mod, "gaussian_nll", real)
+    monkeypatch.setattr(terms_mod, "gaussian_nll", real)
     # fewer iterations than done: an error, nothing changed
     before = snapshot(out)
     assert error_line(run("train", "--out", out, "--no-progress", "--set", "iterations=2")) == (
