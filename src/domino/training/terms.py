@@ -1,5 +1,6 @@
-"""One gradient step's objective, term by term (``Trainer.loss_terms``): the prediction NLL of the multi-head
-ensemble (and CaDM's backward model), the regularisers, the InfoNCE terms (decomposed for DOMINO), RIA's terms."""
+"""One gradient step's objective, term by term (``loss_terms``; ``Trainer._step`` sums and steps it): the
+prediction NLL of the multi-head ensemble (and CaDM's backward model), the regularisers, the InfoNCE terms
+(decomposed for DOMINO), RIA's terms."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from domino.objectives.ria import ria_terms
 
 @dataclasses.dataclass
 class LossTerms:
-    """One gradient step's objective (``Trainer.loss_terms``): weighted terms with graph, and the logged values."""
+    """One gradient step's objective (``loss_terms``): weighted terms with graph, and the logged values."""
 
     dynamics: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)  # summed, in order, for Adam 1
     relation: torch.Tensor | None = None  # ria: the relational term (Adam 2)

@@ -306,20 +306,6 @@ class Trainer:
                                          self.rng if rng is None else rng)
         return sampler.gather(episode, t)
 
-    def loss_terms(
-        self,
-        batch: WindowBatch,
-        boot: torch.Tensor,  # [E, B] bootstrap counts of the batch's windows
-        heads: torch.Tensor | None,  # [B, Hf] (shared) or [E, B, Hf] (per member) head per future step; None = all heads
-        contrastive: ContrastiveSampler | None,
-        batch_heads: bool = False,
-        pairs: WindowBatch | None = None,
-    ) -> terms.LossTerms:
-        """Every term of one gradient step's objective on ``batch`` (with graph): ``domino.training.terms.loss_terms``
-        with this trainer's config, world model and model spec."""
-        return terms.loss_terms(self.config, self.world_model, self.model_spec, batch, boot, heads, contrastive,
-                                batch_heads, pairs)
-
     def _step(
         self,
         batch: WindowBatch,
@@ -329,19 +315,19 @@ class Trainer:
         batch_heads: bool = False,
         pairs: WindowBatch | None = None,
     ) -> dict[str, torch.Tensor]:
-        """One gradient step on ``loss_terms``: Adam 1 on the sum of the dynamics terms (models + encoder); for ria
+        """One gradient step on ``terms.loss_terms``: Adam 1 on the sum of the dynamics terms (models + encoder); for ria
         Adam 2 on the relational term (encoder + relational head) from the same weights, after Adam 1 (both
         gradients are taken first). Returns the logged values and ``loss_total``."""
         cfg, wm = self.config, self.world_model
-        terms = self.loss_terms(batch, boot, heads, contrastive, batch_heads, pairs)
+        step_terms = terms.loss_terms(cfg, wm, self.model_spec, batch, boot, heads, contrastive, batch_heads, pairs)
         total = None
-        for value in terms.dynamics.values():  # summed in order: the same float result as one expression
+        for value in step_terms.dynamics.values():  # summed in order: the same float result as one expression
             total = value if total is None else total + value
-        log = dict(terms.log)
+        log = dict(step_terms.log)
         rel_grads = None
-        if terms.relation is not None:
-            rel_grads = torch.autograd.grad(terms.relation, self.relation_params, retain_graph=True, allow_unused=True)
-            log["loss_total"] = (total + terms.relation).detach()
+        if step_terms.relation is not None:
+            rel_grads = torch.autograd.grad(step_terms.relation, self.relation_params, retain_graph=True, allow_unused=True)
+            log["loss_total"] = (total + step_terms.relation).detach()
         else:
             log["loss_total"] = total.detach()
         self.optimizer.zero_grad(set_to_none=True)

@@ -1,5 +1,5 @@
-"""The encoder's gradient norm per loss term (``domino modelbench``'s diagnostic), from the trainer's own
-``Trainer.loss_terms``."""
+"""The encoder's gradient norm per loss term (``domino modelbench``'s diagnostic), from the terms of the trainer's
+own step (``domino.training.terms.loss_terms``)."""
 
 from __future__ import annotations
 
@@ -10,12 +10,13 @@ import torch
 
 from domino.data.store import TrajectoryStore
 from domino.data.windows import ContrastiveSampler, WindowSampler
+from domino.training.terms import loss_terms
 
 
 def encoder_grad_norms(trainer, store: TrajectoryStore, num_batches: int = 4, seed: int = 0) -> dict[str, float] | None:
     """L2 norm of ∂(term)/∂(encoder parameters) per loss term, mean over ``num_batches`` fixed batches.
 
-    The terms are the trainer's own (``Trainer.loss_terms``), weighted as its step adds them: ``pred`` = E·L_pred
+    The terms are the trainer's step's own (``domino.training.terms.loss_terms``), weighted as its step adds them: ``pred`` = E·L_pred
     (multiple-choice NLL with the head assignment the next training call would use, per ``model.head_assignment``;
     uniform member weights instead of bootstrap counts; positives per ``model.positive``, anchors per
     ``model.anchor_padding``), ``backward`` = w_b·E·L_back (cadm), ``nce`` = w_nce·L_NCE, and for domino its parts
@@ -51,7 +52,8 @@ def encoder_grad_norms(trainer, store: TrajectoryStore, num_batches: int = 4, se
         heads = None if head_of_window is None else head_of_window[step_index]
         pairs = trainer.pair_batch(sampler, lengths, batch, rng) if cfg.uses_relation else None
         boot = torch.ones(cfg.ensemble_size, len(batch), device=trainer.device)
-        lt = trainer.loss_terms(batch, boot, heads, contrastive, batch_heads=per_member, pairs=pairs)
+        lt = loss_terms(trainer.config, trainer.world_model, trainer.model_spec, batch, boot, heads, contrastive,
+                        batch_heads=per_member, pairs=pairs)
         terms = {"pred": lt.dynamics["pred"], **{k: lt.dynamics[k] for k in ("backward", "nce", "ria_dist")
                                                   if k in lt.dynamics}, **lt.parts}
         if cfg.backward_weight == 0:
