@@ -34,8 +34,11 @@ def test_step_flops_equal_torch_flop_counter_of_the_chain(method):
 
 
 def test_training_bench_rows_at_smoke_sizes():
-    res = run(env="pendulum-m-l", preset="smoke", methods=("vanilla", "domino"), epochs=1, repeats=1, episodes=4)
-    assert [r["method"] for r in res["rows"]] == ["vanilla", "domino"]
+    res = run(env="pendulum-m-l", preset="smoke", methods=("vanilla", "domino", "cadm"), epochs=1, repeats=1, episodes=4)
+    assert [r["method"] for r in res["rows"]] == ["vanilla", "domino", "cadm"]
+    vanilla, _, cadm = res["rows"]
+    assert (vanilla["networks"], cadm["networks"]) == (1, 2)  # CaDM's backward model is in its floor
+    assert cadm["floor_gflop"] == pytest.approx(2 * vanilla["floor_gflop"])
     cfg = C.build_config("pendulum-m-l", "vanilla", "smoke", 0)
     for r in res["rows"]:
         assert r["ms_per_step"] > 0 and r["floor_ms"] > 0

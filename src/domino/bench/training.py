@@ -5,12 +5,14 @@ e.g. T-MCL's head assignment over every window, included) divided by the gradien
 first (multiple-choice warm-up) call that fits the normalisers. The data are synthetic Gaussian random walks
 with the env's dims over a few settings: the cost does not depend on the values.
 
-The FLOOR is the prediction MLP alone over the same rows (per member ``batch_size · future``, the same weights
-and shapes, every head's output layer as the NLL needs) as a bare batched-matmul chain, forward and backward
+The FLOOR is the prediction MLP alone (with CaDM's and RIA's backward model: both MLPs) over the same rows (per
+member ``batch_size · future``, the same weights and shapes, every head's output layer as the NLL needs) as a
+bare batched-matmul chain, forward and backward
 under autograd with a sum as the loss: no sampling, normalisation, NLL, bootstrap weights, encoder, contrast
 or optimiser. Its FLOPs (``step_flops``) are 3× the forward's (the backward takes one matmul for the inputs'
 gradient and one for the weights') less the first layer's input gradient (the data need none). The ratio step / floor in the same run is the number to read (the machine is shared);
-what a context method adds over vanilla's ratio is its encoder, contrast and head bookkeeping.
+what a context method adds over vanilla's ratio is its encoder, contrast and head bookkeeping (RIA: its
+intervention, both models over every one of the ``ria_pairs``² context pairs).
 """
 
 from __future__ import annotations
@@ -92,11 +94,12 @@ def step_row(env_id: str, method: str, preset: str, epochs: int, repeats: int, e
         steps = trainer.steps_done - before
         best = min(best, (time.perf_counter() - t0) / steps)
     rows = m.batch_size * m.future
-    flops = step_flops(ens, rows)
-    floor = floor_ms(ens, rows, steps=min(steps, 10), repeats=repeats)
+    nets = [ens] + ([] if trainer.world_model.backward_model is None else [trainer.world_model.backward_model])
+    flops = sum(step_flops(net, rows) for net in nets)
+    floor = sum(floor_ms(net, rows, steps=min(steps, 10), repeats=repeats) for net in nets)
     return {"method": method, "ms_per_step": 1e3 * best, "floor_ms": floor, "ratio_to_floor": 1e3 * best / floor,
             "steps_per_epoch": steps // epochs, "rows_per_member": rows, "ensemble_size": ens.ensemble_size,
-            "num_heads": ens.num_heads, "hidden_size": ens.hidden_size, "floor_gflop": flops / 1e9,
+            "num_heads": ens.num_heads, "hidden_size": ens.hidden_size, "networks": len(nets), "floor_gflop": flops / 1e9,
             "gflops_achieved": flops / (1e6 * floor)}
 
 
