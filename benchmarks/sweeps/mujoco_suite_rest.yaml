@@ -2,8 +2,9 @@
 # beside HalfCheetah and Hopper) at preset `mujoco`: vanilla, T-MCL, DOMINO, with their oracle (iCEM on the true
 # dynamics at the same planner budget) and random rows, seed 0 first (--seeds 0-2 when the machine allows).
 # Costs: the wall time of each finished run is in the generated report's cost table (docs/results/mujoco);
-# a HalfCheetah-m-d run at this preset is 35-95 min on one core of the 2-core CPU here (10k env steps), and Ant,
-# SlimHumanoid and the crippled pair have bigger observations (28-45 dims): schedule them one at a time.
+# measured on one core of the 2-core CPU here beside two other runs (10k env steps): CrippledHalfCheetah-m-d
+# vanilla / T-MCL / DOMINO 36 / 46 / 42 min, its oracle 9 min; Ant-m-d 42 / 51 / 57 min, its oracle 25 min;
+# CrippledAnt-m-d's oracle 27 min; `domino visualize` of a context run 10-20 min on top.
 # eval.every 5: only the last of the 5 iterations is evaluated (the tables score the last; evaluating every
 # iteration is about a third of a run's wall here); the training is the same, so runs finished with every
 # iteration evaluated count as finished (domino.config.run_identity). The learning curves are the budget table's.
