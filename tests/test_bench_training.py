@@ -6,7 +6,8 @@ import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
 from domino import config as C
-from domino.bench.training import forward_flops_per_row, format_table, run, step_flops
+from domino.bench.planning import ensemble_flops_per_row
+from domino.bench.training import format_table, run, step_flops
 from domino.training.build import make_trainer
 
 HALF_CHEETAH = "domino/HalfCheetah-m-d-v0"
@@ -30,7 +31,7 @@ def test_step_flops_equal_torch_flop_counter_of_the_chain(method):
     assert step_flops(ens, rows) == counter.get_total_flops()
     assert w_out.shape[-1] == ens.num_heads * 2 * ens.out_dim
     forward = 2 * rows * E * (ens.in_dim * K + (len(ens.weights) - 1) * K * K + K * w_out.shape[-1])
-    assert forward_flops_per_row(ens) * rows * E == forward
+    assert ensemble_flops_per_row(ens, ens.num_heads) * rows * E == forward
 
 
 def test_training_bench_rows_at_smoke_sizes():

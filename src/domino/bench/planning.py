@@ -57,11 +57,16 @@ def _world_model(seed: int, **overrides: Any) -> _Setup:
     return _Setup(wm, obs_dim, act_dim, get_reward_fn(ENV_ID))
 
 
+def ensemble_flops_per_row(ensemble: Any, heads: int = 1) -> int:
+    """FLOPs of one member's forward row of an ensemble MLP with ``heads`` output heads (the context part is per
+    env, not counted)."""
+    dims = [ensemble.in_dim] + [ensemble.hidden_size] * len(ensemble.weights)
+    return 2 * (sum(a * b for a, b in zip(dims[:-1], dims[1:])) + ensemble.hidden_size * heads * 2 * ensemble.out_dim)
+
+
 def flops_per_row(model: Any) -> int:
-    """FLOPs of one forward row of the prediction MLP (one head; the context part is per env, not counted)."""
-    ens = model.forward_model
-    dims = [ens.in_dim] + [ens.hidden_size] * len(ens.weights) + [2 * ens.out_dim]
-    return 2 * sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+    """FLOPs of one forward row of the prediction MLP (one head: the planner's selected head)."""
+    return ensemble_flops_per_row(model.forward_model)
 
 
 def matmul_floor_ms(model: Any, rows: int, calls: int, precision: str, repeats: int) -> tuple[float, float]:

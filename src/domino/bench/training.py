@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from domino import config as C
+from domino.bench.planning import ensemble_flops_per_row
 from domino.data.store import Episode, TrajectoryStore
 from domino.envs.registry import env_class
 from domino.training.build import make_trainer
@@ -45,17 +46,10 @@ def synthetic_store(obs_dim: int, act_dim: int, names: Sequence[str], episodes: 
     return store
 
 
-def forward_flops_per_row(ensemble: Any) -> int:
-    """FLOPs of one member's forward row of the prediction MLP, every head's output layer included."""
-    dims = [ensemble.in_dim] + [ensemble.hidden_size] * len(ensemble.weights)
-    return 2 * (sum(a * b for a, b in zip(dims[:-1], dims[1:]))
-                + ensemble.hidden_size * ensemble.num_heads * 2 * ensemble.out_dim)
-
-
 def step_flops(ensemble: Any, rows: int) -> int:
     """Matmul FLOPs of one training step's forward + backward of the prediction MLP over ``rows`` per member."""
     first_input_grad = 2 * ensemble.in_dim * ensemble.hidden_size
-    return ensemble.ensemble_size * rows * (3 * forward_flops_per_row(ensemble) - first_input_grad)
+    return ensemble.ensemble_size * rows * (3 * ensemble_flops_per_row(ensemble, ensemble.num_heads) - first_input_grad)
 
 
 def floor_ms(ensemble: Any, rows: int, steps: int, repeats: int) -> float:
@@ -85,7 +79,8 @@ def step_row(env_id: str, method: str, preset: str, epochs: int, repeats: int, e
     trainer = make_trainer(cfg)
     ens, m = trainer.world_model.forward_model, cfg.model
     store = synthetic_store(trainer.world_model.obs_dim, trainer.world_model.act_dim,
-                            env_class(cfg.env).space.names, episodes, cfg.collect.episode_length, 5, seed)
+                            env_class(cfg.env).space.names, episodes,
+                            C.episode_length(cfg.collect.episode_length, cfg.env), 5, seed)
     trainer.train(store, epochs=1)  # the warm-up call: normalisers, the multiple-choice warm-up
     best, steps = float("inf"), 0
     for _ in range(repeats):
