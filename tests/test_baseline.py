@@ -101,3 +101,40 @@ def test_oracle_baseline_beats_random_and_refuses_unknown_dynamics(tmp_path, mon
                               "--out", str(tmp_path / "c")])
     assert res.exit_code == 2 and res.stderr.count("error:") == 1
     assert "has no true-dynamics model for the oracle agent" in res.stderr
+
+
+TIMINGS = ("wall_s", "eval_s", "eval_plan_ms_per_step")
+
+
+def test_a_killed_baseline_resumes_after_its_test_split_with_the_same_record(tmp_path, monkeypatch):
+    import domino.experiments.baseline as B
+
+    cfg = C.build_config("pendulum-m-l", "oracle", "smoke", 0, C.parse_overrides(SHORT))
+    whole = run_baseline(cfg, tmp_path / "whole", log=lambda m: None)[0]
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt  # the process dies while the train split runs
+
+    monkeypatch.setattr(B, "evaluate_train_split", killed)
+    with pytest.raises(KeyboardInterrupt):
+        run_baseline(cfg, tmp_path / "cut", log=lambda m: None)
+    assert read_metrics(tmp_path / "cut") == [] and (tmp_path / "cut" / B.TEST_PART).is_file()
+    monkeypatch.undo()
+    test_calls = []
+    monkeypatch.setattr(B, "evaluate_test_split", lambda *a, **k: test_calls.append(a))
+    logs = []
+    resumed = run_baseline(cfg, tmp_path / "cut", log=logs.append)[0]
+    assert test_calls == [] and any("the test split is done" in m for m in logs)  # the test split is not rerun
+    assert {k: v for k, v in resumed.items() if k not in TIMINGS} == {k: v for k, v in whole.items() if k not in TIMINGS}
+    assert not (tmp_path / "cut" / B.TEST_PART).exists() and read_metrics(tmp_path / "cut") == [resumed]
+
+
+def test_a_corrupt_test_split_file_is_refused_by_name(tmp_path):
+    from domino.experiments.baseline import TEST_PART
+    from domino.runs import RunDirError
+
+    cfg = C.build_config("pendulum-m-l", "random", "smoke", 0, C.parse_overrides(SHORT))
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / TEST_PART).write_text('{"mean_return": 1.0}\n')
+    with pytest.raises(RunDirError, match=f"{TEST_PART}.* is not a baseline's test split"):
+        run_baseline(cfg, tmp_path / "r", log=lambda m: None)

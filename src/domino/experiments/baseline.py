@@ -5,6 +5,10 @@ A baseline run directory has the layout of a learned run (``config.yaml`` with `
 holding the same keys as a learned run's, evaluated with the same protocol (test settings, reset
 seeds of iteration 0, the run seed's train-split settings) and, for the oracle, the run's planner
 budget. ``env_steps`` is 0 (nothing is collected) and ``pred_error_test`` is null (no model).
+
+A killed baseline resumes after its test split: that split's result is kept in ``baseline-test.json`` (written
+atomically, removed once the metrics line is written), so a rerun evaluates the train split only. The record is
+the same as an uninterrupted run's bar the timings (each split's reset seeds are fixed by the run seed).
 """
 
 from __future__ import annotations
@@ -19,10 +23,12 @@ import torch
 from domino import config as C
 from domino import runs
 from domino.planning.oracle import NoTrueDynamicsError, has_true_dynamics
-from domino.runs import METRICS, prepare_run_dir, read_metrics
-from domino.training.evaluation import eval_steps, evaluate_protocol
+from domino.runs import METRICS, RunDirError, prepare_run_dir, read_metrics
+from domino.training.evaluation import EvalResult, Evaluated, eval_steps, evaluate_test_split, evaluate_train_split
 from domino.training.rollout import evaluation_settings
 from domino.utils import atomic_write_text
+
+TEST_PART = "baseline-test.json"  # the test split's result while the train split runs
 
 
 def run_baseline(cfg: C.RunConfig, run_dir: str | Path, progress: bool = False,
@@ -65,9 +71,19 @@ def _run_baseline(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable
             t_last[0] = time.perf_counter()
             log(f"  {cfg.method}: {done[0]}/{total} env steps")
 
+    test, test_s = _load_test_part(run_dir)
+    if test is None:
+        t0 = time.perf_counter()
+        test = evaluate_test_split(cfg, None, 0, test_settings, on_step=on_step)
+        test_s = time.perf_counter() - t0
+        atomic_write_text(run_dir / TEST_PART, json.dumps(_test_part(test, test_s), sort_keys=True) + "\n")
+    else:
+        log(f"{run_dir}: the test split is done ({TEST_PART}); evaluating the train split")
+        done[0] += test.steps  # env steps over all test episodes
     t0 = time.perf_counter()
-    evaluated = evaluate_protocol(cfg, None, 0, test_settings, None, on_step)
-    eval_s = time.perf_counter() - t0
+    train = evaluate_train_split(cfg, None, 0, on_step=on_step)
+    eval_s = test_s + time.perf_counter() - t0
+    evaluated = Evaluated(test, train, None)
     record = {
         "iteration": 0,
         "env_steps": 0,
@@ -82,6 +98,27 @@ def _run_baseline(cfg: C.RunConfig, run_dir: Path, progress: bool, log: Callable
         "plan_s": 0.0,
     }
     atomic_write_text(run_dir / METRICS, json.dumps(record, sort_keys=True) + "\n")  # one line, all or nothing
+    (run_dir / TEST_PART).unlink(missing_ok=True)
     log(f"{run_dir}: {cfg.method} test_return {record['test_return']:.2f}, train_return {record['train_return']:.2f} "
         f"({eval_s:.0f} s, planning {record['eval_plan_ms_per_step']:.1f} ms per control step of the batch)")
     return [record]
+
+
+def _test_part(test: EvalResult, seconds: float) -> dict:
+    """What the record needs of the test split (the episodes are not kept: a baseline has no model to score)."""
+    return {"mean_return": test.mean_return, "by_setting": test.by_setting, "steps": test.steps,
+            "plan_ms_per_step": test.plan_ms_per_step, "seconds": seconds}
+
+
+def _load_test_part(run_dir: Path) -> tuple[EvalResult | None, float]:
+    """The test split of an interrupted run, and its seconds; (None, 0.0) when there is none."""
+    path = run_dir / TEST_PART
+    if not path.exists():
+        return None, 0.0
+    try:
+        d = json.loads(path.read_text())
+        return EvalResult(float(d["mean_return"]), {str(k): float(v) for k, v in d["by_setting"].items()}, [],
+                          int(d["steps"]), float(d["plan_ms_per_step"])), float(d["seconds"])
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise RunDirError(f"{str(path)!r} is not a baseline's test split ({exc}); delete it to evaluate that split "
+                          f"again") from exc

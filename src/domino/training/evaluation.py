@@ -1,8 +1,9 @@
 """Evaluation of a model-based agent: the protocol the loop runs after an iteration, a run directory's checkpoint.
 
-``evaluate_protocol``: every test setting × ``eval.episodes_per_setting`` plus ``eval.train_episodes`` train-split
-settings (drawn once per run seed); ``evaluate_run``: a run directory's last checkpoint on one split, with the
-planner's and evaluation's values open to ``--set``; ``plan_check``: imagined vs real return along the plans.
+``evaluate_protocol``: every test setting × ``eval.episodes_per_setting`` (``evaluate_test_split``) plus
+``eval.train_episodes`` train-split settings drawn once per run seed (``evaluate_train_split``); ``evaluate_run``: a
+run directory's last checkpoint on one split, with the planner's and evaluation's values open to ``--set``;
+``plan_check``: imagined vs real return along the plans.
 """
 
 from __future__ import annotations
@@ -85,21 +86,34 @@ def eval_steps(cfg: C.RunConfig, num_test_settings: int) -> int:
 
 def evaluate_protocol(cfg: C.RunConfig, trainer, it: int, test_settings: list[dict], envs_cache: dict | None = None,
                       on_step: Callable[..., None] | None = None) -> Evaluated:
-    """The evaluation after iteration ``it``: every test setting × ``eval.episodes_per_setting`` (reset seeds
-    vary with ``it``) and ``eval.train_episodes`` train-split settings drawn once per run seed (the same
-    settings at every iteration and for the oracle/random rows, so train-split returns compare per setting)."""
-    advance = on_step or (lambda n: None)
-    per = len(test_settings) * cfg.eval.episodes_per_setting
-    test = evaluate_agent(cfg, trainer, "test", cfg.eval.episodes_per_setting, derive_seed(cfg.seed, it, 3),
-                          test_settings, on_step=lambda n: advance(n * per), envs_cache=envs_cache)
-    train_eval = None
-    n_train = cfg.eval.train_episodes
-    if n_train:
-        settings = random_train_settings(cfg, n_train, derive_seed(cfg.seed, 4))
-        train_eval = evaluate_agent(cfg, trainer, "train", 1, derive_seed(cfg.seed, it, 5), settings,
-                                    on_step=lambda n: advance(n * n_train))
+    """The evaluation after iteration ``it``: ``evaluate_test_split`` then ``evaluate_train_split``, and the model's
+    one-step error on the test episodes."""
+    test = evaluate_test_split(cfg, trainer, it, test_settings, envs_cache, on_step)
+    train_eval = evaluate_train_split(cfg, trainer, it, on_step)
     pred_error = None if trainer is None else trainer.one_step_error(TrajectoryStore(test.episodes))
     return Evaluated(test, train_eval, pred_error)
+
+
+def evaluate_test_split(cfg: C.RunConfig, trainer, it: int, test_settings: list[dict], envs_cache: dict | None = None,
+                        on_step: Callable[[int], None] | None = None) -> EvalResult:
+    """Every test setting × ``eval.episodes_per_setting``, reset seeds varying with ``it``; ``on_step`` counts env steps."""
+    advance = on_step or (lambda n: None)
+    per = len(test_settings) * cfg.eval.episodes_per_setting
+    return evaluate_agent(cfg, trainer, "test", cfg.eval.episodes_per_setting, derive_seed(cfg.seed, it, 3),
+                          test_settings, on_step=lambda n: advance(n * per), envs_cache=envs_cache)
+
+
+def evaluate_train_split(cfg: C.RunConfig, trainer, it: int,
+                         on_step: Callable[[int], None] | None = None) -> EvalResult | None:
+    """``eval.train_episodes`` train-split settings drawn once per run seed (the same settings at every iteration and
+    for the oracle/random rows, so train-split returns compare per setting); None when there are none."""
+    n_train = cfg.eval.train_episodes
+    if not n_train:
+        return None
+    advance = on_step or (lambda n: None)
+    settings = random_train_settings(cfg, n_train, derive_seed(cfg.seed, 4))
+    return evaluate_agent(cfg, trainer, "train", 1, derive_seed(cfg.seed, it, 5), settings,
+                          on_step=lambda n: advance(n * n_train))
 
 
 def random_train_settings(cfg: C.RunConfig, count: int, seed: int) -> list[dict]:
