@@ -14,8 +14,12 @@ and as mbrl-lib's PETS (``initial_exploration_steps`` random steps); it uses our
 loop's seeds, so iteration 0's data is the data our loop collects for the same seed.
 
 Writes RUN_DIR/config.yaml (``kind: peer``) and RUN_DIR/metrics.jsonl (one line per iteration, the keys
-our loop writes that reports read, plus mbrl's ``train_epochs`` / ``grad_steps``). Not resumable: an
-existing RUN_DIR is refused.
+our loop writes that reports read, plus mbrl's ``train_epochs`` / ``grad_steps``). ``--eval-every N`` evaluates
+only every N-th iteration and the last, as our ``eval.every``. Resumable: after every iteration RUN_DIR/peer-state.pt
+(written atomically before the metrics line) holds what the next iteration needs: the model's weights and elites,
+the Adam state, the collected episodes and the buffer's and planner's RNG states (every iteration reseeds the
+global RNGs, as our loop does), so rerunning the same command continues after the last completed iteration with
+the records an uninterrupted run writes (bar timings). Another config in RUN_DIR is refused.
 
 ``--speed``: in one process, one torch thread, the time per env step of mbrl-lib's planner
 (``TrajectoryOptimizerAgent`` + ``CEMOptimizer``, GaussianMLP E x 4 x 200) and of ours
@@ -200,17 +204,76 @@ def peer_config(args: argparse.Namespace, version: str) -> dict[str, Any]:
                   "epochs": int(args.epochs), "patience": int(args.patience),
                   "validation_ratio": float(args.validation_ratio)},
         "eval": {"settings": EVAL_SETTINGS, "train_episodes": EVAL_TRAIN_EPISODES,
-                 "episode_length": EVAL_EPISODE_LENGTH},
+                 "episode_length": EVAL_EPISODE_LENGTH,
+                 **({"every": int(args.eval_every)} if args.eval_every != 1 else {})},  # as our config.yaml
     }
 
 
-def check_run_dir(run_dir: Path) -> None:
-    """Refuse a RUN_DIR that already holds a run (peer runs are not resumable)."""
+STATE = "peer-state.pt"  # after each iteration: what the next one needs (not a small output: `domino collect` skips it)
+
+
+def check_run_dir(run_dir: Path, cfg: Mapping[str, Any] | None = None) -> int:
+    """The completed iterations a run in ``run_dir`` resumes after (0: a fresh or empty directory). PeerError for a
+    file, another config (``cfg``: this command's), or metrics that the state file does not cover."""
+    import yaml
+
     if run_dir.is_file():
         raise PeerError(f"{str(run_dir)!r} is a file, not a run directory")
-    for name in ("config.yaml", "metrics.jsonl"):
-        if (run_dir / name).exists():
-            raise PeerError(f"{str(run_dir)!r} already holds a run ({name}); peer runs are not resumable: use another --out")
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text()) if (run_dir / "config.yaml").exists() else None
+    if saved is not None and cfg is not None and saved != dict(cfg):
+        diff = sorted(k for k in set(saved) | set(cfg) if saved.get(k) != cfg.get(k))
+        raise PeerError(f"{str(run_dir)!r} holds a peer run with another config (differs in {', '.join(diff)}); "
+                        f"use another --out")
+    done = len(_read_records(run_dir))
+    state = _state_iteration(run_dir)
+    if done and state is None:
+        raise PeerError(f"{str(run_dir)!r} holds {done} metrics lines and no {STATE} (a run of an older version, "
+                        f"not resumable): use another --out")
+    if state is not None and not done <= state + 1 <= done + 1:
+        raise PeerError(f"{str(run_dir / STATE)!r} is at iteration {state} but metrics.jsonl holds {done} lines")
+    return 0 if state is None else state + 1
+
+
+def _read_records(run_dir: Path) -> list[dict]:
+    path = run_dir / "metrics.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _state_iteration(run_dir: Path) -> int | None:
+    if not (run_dir / STATE).exists():
+        return None
+    return int(_load_state(run_dir)["iteration"])
+
+
+def _load_state(run_dir: Path) -> dict[str, Any]:
+    import torch
+
+    return torch.load(run_dir / STATE, map_location="cpu", weights_only=False)
+
+
+def _save_state(run_dir: Path, it: int, record: dict, model, trainer, generator, buffer, episodes: list) -> None:
+    """Everything iteration ``it + 1`` needs, one file written atomically (the normaliser is refit from the buffer)."""
+    import io
+
+    import torch
+
+    from domino.utils import atomic_write_bytes
+
+    payload = {"iteration": it, "record": record, "model": model.state_dict(), "elites": model.model.elite_models,
+               "optimizer": trainer.optimizer.state_dict(), "generator": generator.get_state(),
+               "buffer_rng": buffer.rng.bit_generator.state,
+               "episodes": [(ep.obs, ep.act, ep.rew, ep.env_key) for ep in episodes]}
+    blob = io.BytesIO()
+    torch.save(payload, blob)
+    atomic_write_bytes(run_dir / STATE, blob.getvalue())
+
+
+def _add_to_buffer(buffer, episodes) -> None:
+    for ep in episodes:
+        for t in range(len(ep.act)):
+            buffer.add(ep.obs[t], ep.act[t], ep.obs[t + 1], float(ep.rew[t]), False, t == len(ep.act) - 1)
 
 
 # -- how mbrl's model sees our observations ---------------------------------------------------------
@@ -411,13 +474,16 @@ def run(args: argparse.Namespace, log=print) -> list[dict]:
     from domino.training.rollout import RolloutStats, make_envs, rollout
     from domino.utils import append_jsonl, atomic_write_text, seed_everything
 
+    from domino.data import Episode
+
     run_dir = Path(args.out)
-    check_run_dir(run_dir)
     torch.set_num_threads(1)
     env_id = env_info(args.env).id
     cfg = peer_config(args, mbrl_version())
+    start = check_run_dir(run_dir, cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
+    if not (run_dir / "config.yaml").exists():
+        atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
 
     seed_everything(args.seed)
     probe = make_envs(env_id, "train", 1, args.episode_length)[0]
@@ -439,8 +505,26 @@ def run(args: argparse.Namespace, log=print) -> list[dict]:
     collect_env = make_envs(env_id, "train", 1, args.episode_length)
     n_envs = min(10, args.episodes_per_iteration)
     random_envs = make_envs(env_id, "train", n_envs, args.episode_length)
-    records, env_steps, episodes, t_run = [], 0, 0, time.perf_counter()
-    for it in range(cfg["iterations"]):
+    records, all_eps, wall_before = _read_records(run_dir), [], 0.0
+    if start:  # resume after iteration start - 1
+        state = _load_state(run_dir)
+        if len(records) == start - 1:  # killed between the state file and its metrics line
+            append_jsonl(run_dir / "metrics.jsonl", state["record"])
+            records.append(state["record"])
+        all_eps = [Episode(obs=o, act=a, rew=r, env_key=k) for o, a, r, k in state["episodes"]]
+        _add_to_buffer(buffer, all_eps)
+        buffer.rng.bit_generator.state = state["buffer_rng"]
+        model.load_state_dict(state["model"])
+        model.update_normalizer(buffer.get_all())  # what the last _train_model fit, from the same data
+        if state["elites"] is not None:  # None: every member plans (num_elites = ensemble size)
+            model.set_elite(state["elites"])
+        trainer.optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        wall_before = float(records[-1]["wall_s"])
+        log(f"resuming after iteration {start - 1} of {cfg['iterations']} ({records[-1]['env_steps']} env steps)")
+    env_steps = sum(len(ep.act) for ep in all_eps)
+    t_run = time.perf_counter() - wall_before
+    for it in range(start, cfg["iterations"]):
         seed_everything(loop_seed(args.seed, it, 0))
         t0 = time.perf_counter()
         stats = RolloutStats()
@@ -454,18 +538,17 @@ def run(args: argparse.Namespace, log=print) -> list[dict]:
         else:  # mbrl's agent, one env at a time
             for reset_seed, _ in plan:
                 new_eps += rollout(collect_env, agents(1), args.episode_length, [reset_seed], stats)
-        for ep in new_eps:
-            for t in range(len(ep.act)):
-                buffer.add(ep.obs[t], ep.act[t], ep.obs[t + 1], float(ep.rew[t]), False, t == len(ep.act) - 1)
+        _add_to_buffer(buffer, new_eps)
+        all_eps += new_eps
         collect_s = time.perf_counter() - t0
         env_steps += stats.steps
-        episodes += len(new_eps)
         t0 = time.perf_counter()
         train_info = _train_model(model, trainer, buffer, args)
         train_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         result, eval_stats = {}, RolloutStats()
-        for split, pairs in eval_plan(env_id, args.seed, it).items():
+        evaluates = (it + 1) % args.eval_every == 0 or it == cfg["iterations"] - 1  # = our EvalConfig.evaluates
+        for split, pairs in (eval_plan(env_id, args.seed, it) if evaluates else {}).items():
             keys, returns = [], []
             for setting, reset_seed in pairs:
                 env = make_envs(env_id, split, 1, EVAL_EPISODE_LENGTH, [setting])
@@ -475,31 +558,36 @@ def run(args: argparse.Namespace, log=print) -> list[dict]:
                 env[0].close()
             result[split] = (float(np.mean(returns)), mean_by_key(keys, returns))
         eval_s = time.perf_counter() - t0
-        record = {
-            "iteration": it,
-            "env_steps": env_steps,
-            "episodes": episodes,
-            "wall_s": round(time.perf_counter() - t_run, 3),
-            "collect_return": float(np.mean([ep.rew.sum() for ep in new_eps])),
+        evaluation = {
             "train_return": result["train"][0],
             "train_return_by_setting": result["train"][1],
             "test_return": result["test"][0],
             "test_return_by_setting": result["test"][1],
             "pred_error_test": None,  # our Trainer's metric; not computed for mbrl's model
+            "eval_plan_ms_per_step": round(eval_stats.plan_ms_per_step, 3),
+        } if evaluates else {}
+        record = {
+            "iteration": it,
+            "env_steps": env_steps,
+            "episodes": len(all_eps),
+            "wall_s": round(time.perf_counter() - t_run, 3),
+            "collect_return": float(np.mean([ep.rew.sum() for ep in new_eps])),
+            **evaluation,
             "collect_s": round(collect_s, 3),
             "train_s": round(train_s, 3),
             "eval_s": round(eval_s, 3),
             "plan_ms_per_step": None if it == 0 else round(stats.plan_ms_per_step, 3),  # B = 1: per env step
             "plan_s": round(stats.act_seconds, 3),
-            "eval_plan_ms_per_step": round(eval_stats.plan_ms_per_step, 3),
             **train_info,
         }
+        _save_state(run_dir, it, record, model, trainer, generator, buffer, all_eps)
         append_jsonl(run_dir / "metrics.jsonl", record)
         records.append(record)
-        log(f"iteration {it}: env_steps {env_steps} collect {record['collect_return']:.1f} train {record['train_return']:.1f} "
-            f"test {record['test_return']:.1f} ({train_info['train_epochs']} epochs, {train_info['grad_steps']} grad steps; "
-            f"{collect_s:.0f}s collect, {train_s:.0f}s train, {eval_s:.0f}s eval, "
-            f"eval plan {record['eval_plan_ms_per_step']:.0f} ms/step)")
+        scores = (f"train {record['train_return']:.1f} test {record['test_return']:.1f}, eval plan "
+                  f"{record['eval_plan_ms_per_step']:.0f} ms/step" if evaluates else "not evaluated")
+        log(f"iteration {it}: env_steps {env_steps} collect {record['collect_return']:.1f} {scores} "
+            f"({train_info['train_epochs']} epochs, {train_info['grad_steps']} grad steps; "
+            f"{collect_s:.0f}s collect, {train_s:.0f}s train, {eval_s:.0f}s eval)")
     return records
 
 
@@ -667,7 +755,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-length", type=int, default=200, help="steps per collected episode")
     p.add_argument("--episodes-per-iteration", type=int, default=10,
                    help="episodes collected between model updates (then train + evaluate)")
-    p.add_argument("--out", help="RUN_DIR to create (refused if it holds a run), or the --speed JSON file")
+    p.add_argument("--out", help="RUN_DIR (a rerun resumes it; another config is refused), or the --speed JSON file")
+    p.add_argument("--eval-every", type=int, default=1,
+                   help="evaluate only every N-th iteration and the last (our eval.every)")
     g = p.add_argument_group("planner (mbrl.planning.CEMOptimizer via TrajectoryOptimizerAgent)")
     g.add_argument("--population", type=int, default=d["population"], help="CEM population (cem_population_size)")
     g.add_argument("--horizon", type=int, default=d["horizon"], help="planning horizon (planning_horizon)")
@@ -713,8 +803,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if not args.out:
             raise PeerError("--out RUN_DIR is required (or --speed)")
-        check_run_dir(Path(args.out))
+        if args.eval_every < 1:
+            raise PeerError(f"--eval-every must be >= 1, got {args.eval_every}")
         iterations_for(args.steps, args.episodes_per_iteration, args.episode_length)
+        check_run_dir(Path(args.out))
         run(args)
         return 0
     except (PeerError, UnknownEnvError) as exc:

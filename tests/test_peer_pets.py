@@ -132,11 +132,14 @@ def test_spec_obs_process_is_pets_halfcheetah_preprocess():
     assert peer.spec_obs_process("domino/Hopper-m-d-v0") is None
 
 
-def test_existing_run_dir_is_refused_with_one_line(tmp_path, capsys):
+def test_a_run_dir_it_cannot_resume_is_refused_with_one_line(tmp_path, capsys):
     (tmp_path / "config.yaml").write_text("kind: peer\n")
+    (tmp_path / "metrics.jsonl").write_text('{"iteration": 0}\n')  # an older version's run: no peer-state.pt
     assert peer.main(["--env", "halfcheetah-m-d", "--steps", "2000", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "already holds a run" in err[0]
+    assert len(err) == 1 and "1 metrics lines and no peer-state.pt" in err[0] and "not resumable" in err[0]
+    assert peer.main(["--env", "halfcheetah-m-d", "--eval-every", "0", "--out", str(tmp_path / "new")]) == 2
+    assert "--eval-every must be >= 1" in capsys.readouterr().err
     assert peer.main(["--env", "halfcheetah-m-x", "--out", str(tmp_path / "new")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown env" in err[0]
@@ -204,7 +207,81 @@ def test_run_end_to_end_tiny(tmp_path):
         "mass=0.4,damping=0.4", "mass=0.4,damping=1.6", "mass=1.6,damping=0.4", "mass=1.6,damping=1.6"]
     assert len(rec["train_return_by_setting"]) == 4
     assert rec["test_return"] == pytest.approx(np.mean(list(rec["test_return_by_setting"].values())))
-    assert peer.main(argv) == 2  # a rerun on the same RUN_DIR is refused
+    before = (out / "metrics.jsonl").read_bytes()
+    assert peer.main(argv) == 0 and (out / "metrics.jsonl").read_bytes() == before  # complete: nothing rerun
+    assert peer.main([*argv[:2], "--seed", "1", *argv[4:]]) == 2  # another config in RUN_DIR: refused
+
+
+TINY_TWO = ["--env", "halfcheetah-m-d", "--seed", "0", "--steps", "80", "--episode-length", "20",
+            "--episodes-per-iteration", "2", "--population", "12", "--horizon", "2", "--cem-iterations", "1",
+            "--particles", "2", "--ensemble-size", "2", "--num-elites", "1", "--hid-size", "8", "--epochs", "2"]
+TIMINGS = ("wall_s", "collect_s", "train_s", "eval_s", "plan_ms_per_step", "plan_s", "eval_plan_ms_per_step")
+
+
+def _untimed(records):
+    return [{k: v for k, v in r.items() if k not in TIMINGS} for r in records]
+
+
+def _fingerprint(model, trainer, buffer, generator) -> list:
+    """What the next iteration's planning and training depend on: the model's outputs (weights and normaliser) on
+    fixed inputs, its elites, the Adam state, the buffer's data and RNG, the planner's generator."""
+    rng = np.random.default_rng(7)
+    x = model._get_model_input(rng.normal(size=(5, 18)), rng.uniform(-1, 1, size=(5, 6)))
+    mean, logvar = model.model._default_forward(x.expand(len(model), *x.shape), only_elite=False)  # no sampling
+    opt = trainer.optimizer.state_dict()["state"]
+    return [mean.detach().numpy(), logvar.detach().numpy(), model.model.elite_models,
+            [opt[k]["exp_avg"].numpy().copy() for k in sorted(opt)], buffer.get_all().obs.copy(), buffer.rng.bit_generator.state,
+            generator.get_state().numpy()]
+
+
+def test_a_killed_peer_run_resumes_with_the_records_of_an_uninterrupted_one(tmp_path, monkeypatch, capsys):
+    """Killed at iteration 1's model update, rerun: iteration 0 is not redone, the state iteration 1 starts from
+    equals the killed process's (model outputs, elites, Adam, buffer, RNGs) and the records equal a run never
+    killed; a kill between the state file and its metrics line too."""
+    _mbrl()
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert peer.main([*TINY_TWO, "--out", str(whole)]) == 0
+    want = peer._read_records(whole)
+    assert peer.main([*TINY_TWO, "--eval-every", "2", "--out", str(tmp_path / "every2")]) == 0
+    assert [("test_return" in r) for r in peer._read_records(tmp_path / "every2")] == [False, True]  # the last only
+    train_model, build_model_env = peer._train_model, peer.build_model_env
+    generators, seen, kill = [], [], [True]
+
+    def with_generator(env, model, env_id, generator):
+        generators.append(generator)
+        return build_model_env(env, model, env_id, generator)
+
+    def killed_at_the_second(model, trainer, buffer, args):
+        seen.append(_fingerprint(model, trainer, buffer, generators[-1]))
+        if len(seen) == 2 and kill and kill.pop():
+            raise KeyboardInterrupt
+        return train_model(model, trainer, buffer, args)
+
+    monkeypatch.setattr(peer, "build_model_env", with_generator)
+    monkeypatch.setattr(peer, "_train_model", killed_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        peer.main([*TINY_TWO, "--out", str(cut)])
+    assert len(peer._read_records(cut)) == 1 and peer._state_iteration(cut) == 0
+    killed = seen.pop()
+    assert peer.main([*TINY_TWO, "--out", str(cut)]) == 0
+    assert len(seen) == 2 and not kill and "resuming after iteration 0" in capsys.readouterr().out  # only iteration 1 ran
+    for a, b in zip(seen[1], killed, strict=True):  # the resumed process starts iteration 1's update where the kill was
+        if isinstance(a, list) and a and isinstance(a[0], np.ndarray):
+            [np.testing.assert_array_equal(u, v) for u, v in zip(a, b, strict=True)]
+        elif isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+        else:
+            assert a == b
+    assert _untimed(peer._read_records(cut)) == _untimed(want)
+    # the kill between peer-state.pt and the metrics line: the line is appended from the state file
+    lines = (cut / "metrics.jsonl").read_text().splitlines(keepends=True)
+    (cut / "metrics.jsonl").write_text(lines[0])
+    assert peer.main([*TINY_TWO, "--out", str(cut)]) == 0 and len(seen) == 2  # nothing trained
+    assert (cut / "metrics.jsonl").read_text() == "".join(lines)
+    # a peer run without a state file (an older version's) is refused, not restarted
+    (cut / peer.STATE).unlink()
+    assert peer.main([*TINY_TWO, "--out", str(cut)]) == 2
+    assert "not resumable" in capsys.readouterr().err
 
 
 def test_speed_tiny(tmp_path):
