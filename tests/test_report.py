@@ -770,3 +770,20 @@ def test_a_row_with_fewer_iterations_ends_early_in_the_iteration_table(tmp_path:
     lines = report(tmp_path, tmp_path / "out", reps=20).splitlines()
     assert "| vanilla | 1 | -900.0 ± 0.0 | -600.0 ± 0.0 |" in lines and "| tmcl | 1 | -800.0 ± 0.0 |  |" in lines
     assert any(line.endswith("each row's last iteration: tmcl 0.1, vanilla 0.05") for line in lines)
+
+
+def test_two_runs_of_one_seed_in_a_row_are_refused_and_one_directory_under_two_roots_counts_once(tmp_path: Path) -> None:
+    """Two runs of seed 0 of one method at one budget (here `demo` and a 2-iteration `demo`: the same planner) would
+    count as two seeds: refused, naming both; a run read through two roots (one inside the other) is one run."""
+    from domino.runs import RunDirError
+
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
+    write_run(tmp_path, "vanilla", 0, [{S1: -600.0, S2: -800.0}] * 2, [-700.0] * 2)
+    (group,) = normalised_scores(report_root := tmp_path, reps=20)[ENV]
+    assert group["methods"]["vanilla"]["seeds"] == [0]
+    assert "| vanilla | 1 |" in report([report_root, report_root / "pendulum-m-l"], tmp_path / "out", reps=20)
+    write_run(tmp_path, "vanilla", 0, [{S1: -600.0, S2: -800.0}], [-700.0], overrides={"iterations": 1},
+              name="vanilla-short-s0")
+    with pytest.raises(RunDirError, match=r"vanilla-demo-s0' and .*vanilla-short-s0' are both seed 0 of vanilla"):
+        normalised_scores(tmp_path, reps=20)

@@ -214,7 +214,8 @@ def report(
                                            "within this many env steps collected (a 20k-step run beside 10k-step ones)."),
 ) -> None:
     """results.md + learning-curve PNGs from run directories, grouped by env and planner budget: raw returns (mean ± std
-    over seeds) and scores normalised by the oracle/random rows of the same budget (mean and IQM, 95 % CIs)."""
+    over seeds) and scores normalised by the oracle/random rows of the same budget (mean and IQM, 95 % CIs). A row takes
+    one run per seed: two runs of one seed of a method at one budget are refused (a directory under two ROOTs is one)."""
     try:
         from domino.experiments.report import report as make_report
 

@@ -64,7 +64,8 @@ def report(root: Path | str | list[Path | str], out: Path | None = None, reps: i
     many env steps (``load_runs``)."""
     roots = [Path(r) for r in ([root] if isinstance(root, (str, Path)) else root)]
     out = Path(out or roots[0])
-    source = roots[0] if len(roots) == 1 else [d for r in roots for d in run_dirs(r)]
+    # several roots: each run directory once, also where one root holds another
+    source = roots[0] if len(roots) == 1 else list({d.resolve(): d for r in roots for d in run_dirs(r)}.values())
     scores = normalised_scores(source, reps=reps, max_env_steps=max_env_steps)
     md = [f"# Results under {', '.join(f'`{r}`' for r in roots)}\n"]
     if max_env_steps is not None:

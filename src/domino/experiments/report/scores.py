@@ -35,7 +35,7 @@ from domino.experiments.report.stats import (
     aggregate_mean,
     stratified_bootstrap_ci,
 )
-from domino.runs import evaluated
+from domino.runs import RunDirError, evaluated
 
 
 CEILINGS = ("mean", "best")  # how the oracle row's seeds make the normaliser's ceiling (``normalised_scores``)
@@ -253,7 +253,19 @@ def _partition(runs: list[Run]) -> tuple[dict, dict, dict]:
     for key in ppo_runs:
         if key not in normalising:  # a group of PPO rows only
             groups[key] = []
+    for (env, budget), members in [*groups.items(), *ppo_runs.items()]:
+        _check_one_run_per_seed(env, members)
     return groups, ppo_runs, normalising
+
+
+def _check_one_run_per_seed(env: str, members: list[Run]) -> None:
+    """RunDirError naming both directories when two runs of one row share a seed (they would count as two seeds)."""
+    seen: dict[tuple[str, Any], Run] = {}
+    for r in members:
+        other = seen.setdefault((r.method, r.seed), r)
+        if other is not r:
+            raise RunDirError(f"{str(other.path)!r} and {str(r.path)!r} are both seed {r.seed} of {r.method} on {env} "
+                              f"at one budget: a row takes one run per seed; move one of them out of the tree")
 
 
 def _group(env: str, budget: tuple, members: list[Run], runs: list[Run], ppo_runs: Mapping[tuple, list[Run]],
