@@ -253,6 +253,23 @@ def collect(
 
 
 @app.command()
+def status(
+    root: Path = typer.Argument(..., help="A folder of run directories (any depth), e.g. runs or a worktree's results."),
+) -> None:
+    """Where each run directory stands: iterations done of planned, env steps, wall minutes of the last completed
+    iteration, and whether a process is writing it (running), it is finished, or it stopped (resumable when it has
+    a checkpoint). Reads only; takes no lock."""
+    try:
+        from domino.experiments.status import format_status, tree_status
+
+        if not root.is_dir():
+            raise FileNotFoundError(f"{str(root)!r} is not a directory of run directories")
+        typer.echo(format_status(tree_status(root), root))
+    except _user_errors() as exc:
+        _fail(exc)
+
+
+@app.command()
 def demo(
     out_: str = typer.Option("runs/demo", "--out", help="Where the demo's run directories go."),
     env: str = typer.Option("pendulum-m-l", "--env", help="Env of the demo."),

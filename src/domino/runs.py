@@ -130,6 +130,25 @@ def _holder(fd: int) -> str:
     return "unknown"
 
 
+def writer_pid(run_dir: str | os.PathLike) -> int | None:
+    """The pid of the process writing ``run_dir`` (its lock file's pid, if that process is alive), else None. Reads
+    only: never takes the lock, so it cannot make a starting writer fail. A killed writer leaves its lock file
+    behind with a dead pid: None."""
+    try:
+        pid = int((Path(run_dir) / LOCK).read_text().strip() or "0")
+    except (OSError, ValueError):
+        return None
+    if pid <= 0:
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:  # alive, another user's
+        pass
+    return pid
+
+
 def run_name(alias: str, name: str, preset: str, seed: int) -> str:
     """The default run directory name under a root, ``<env alias>/<method or variant>-<preset>-s<seed>`` (what
     ``domino train``/``baseline``/``train-ppo`` use under ``runs/``, ``domino sweep`` and ``domino demo``)."""
