@@ -461,7 +461,15 @@ def _train_model(model, trainer, buffer, args) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace, log=print) -> list[dict]:
-    """The peer run: writes RUN_DIR/config.yaml and one metrics line per iteration; returns the records."""
+    """The peer run: writes RUN_DIR/config.yaml and one metrics line per iteration; returns the records. Holds the
+    run directory's lock as our commands do (one writer per run directory; `domino status` shows its pid)."""
+    from domino.runs import writing
+
+    with writing(args.out):
+        return _run(args, log)
+
+
+def _run(args: argparse.Namespace, log) -> list[dict]:
     import torch
     import yaml
 
@@ -481,7 +489,6 @@ def run(args: argparse.Namespace, log=print) -> list[dict]:
     env_id = env_info(args.env).id
     cfg = peer_config(args, mbrl_version())
     start = check_run_dir(run_dir, cfg)
-    run_dir.mkdir(parents=True, exist_ok=True)
     if not (run_dir / "config.yaml").exists():
         atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
 
@@ -790,6 +797,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     from domino.envs import UnknownEnvError, env_info
+    from domino.runs import RunDirError
 
     try:
         env_info(args.env)
@@ -809,7 +817,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_run_dir(Path(args.out))
         run(args)
         return 0
-    except (PeerError, UnknownEnvError) as exc:
+    except (PeerError, UnknownEnvError, RunDirError) as exc:
         print(f"peer_pets.py: error: {exc}", file=sys.stderr)
         return 2
     except ModuleNotFoundError as exc:

@@ -149,6 +149,24 @@ def test_a_run_dir_it_cannot_resume_is_refused_with_one_line(tmp_path, capsys):
     assert not (tmp_path / "new").exists()
 
 
+def test_a_run_dir_another_process_writes_is_refused(tmp_path, capsys):
+    """One writer per run directory, as for our commands: the peer takes the run directory's lock."""
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom domino.runs import locked\n"
+                               "with locked(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(60)",
+                               str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert peer.main(["--env", "halfcheetah-m-d", "--steps", "2000", "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"is in use by process {holder.pid}" in err[0]
+    finally:
+        holder.kill()
+        holder.wait()
+
+
 # ---------------------------------------------------------------------------------------------------
 # mbrl side (skipped unless mbrl's models and planning import)
 # ---------------------------------------------------------------------------------------------------
