@@ -224,7 +224,9 @@ def check_run_dir(run_dir: Path, cfg: Mapping[str, Any] | None = None) -> int:
         diff = sorted(k for k in set(saved) | set(cfg) if saved.get(k) != cfg.get(k))
         raise PeerError(f"{str(run_dir)!r} holds a peer run with another config (differs in {', '.join(diff)}); "
                         f"use another --out")
-    done = len(_read_records(run_dir))
+    from domino.runs import read_metrics
+
+    done = len(read_metrics(run_dir))  # strict, as our runs' (a torn last line is not a record)
     state = _state_iteration(run_dir)
     if done and state is None:
         raise PeerError(f"{str(run_dir)!r} holds {done} metrics lines and no {STATE} (a run of an older version, "
@@ -232,13 +234,6 @@ def check_run_dir(run_dir: Path, cfg: Mapping[str, Any] | None = None) -> int:
     if state is not None and not done <= state + 1 <= done + 1:
         raise PeerError(f"{str(run_dir / STATE)!r} is at iteration {state} but metrics.jsonl holds {done} lines")
     return 0 if state is None else state + 1
-
-
-def _read_records(run_dir: Path) -> list[dict]:
-    path = run_dir / "metrics.jsonl"
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def _state_iteration(run_dir: Path) -> int | None:
@@ -483,6 +478,7 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
     from domino.utils import append_jsonl, atomic_write_text, seed_everything
 
     from domino.data import Episode
+    from domino.runs import read_metrics, repair_metrics, scan_metrics
 
     run_dir = Path(args.out)
     torch.set_num_threads(1)
@@ -512,12 +508,10 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
     collect_env = make_envs(env_id, "train", 1, args.episode_length)
     n_envs = min(10, args.episodes_per_iteration)
     random_envs = make_envs(env_id, "train", n_envs, args.episode_length)
-    records, all_eps, wall_before = _read_records(run_dir), [], 0.0
-    if start:  # resume after iteration start - 1
+    records, all_eps, wall_before = read_metrics(run_dir), [], 0.0
+    if start:  # resume after iteration start - 1: a torn last line dropped, a line the kill missed appended
         state = _load_state(run_dir)
-        if len(records) == start - 1:  # killed between the state file and its metrics line
-            append_jsonl(run_dir / "metrics.jsonl", state["record"])
-            records.append(state["record"])
+        records = repair_metrics(scan_metrics(run_dir), state)
         all_eps = [Episode(obs=o, act=a, rew=r, env_key=k) for o, a, r, k in state["episodes"]]
         _add_to_buffer(buffer, all_eps)
         buffer.rng.bit_generator.state = state["buffer_rng"]

@@ -14,6 +14,8 @@ import pytest
 import torch
 import yaml
 
+from domino.runs import read_metrics
+
 ROOT = Path(__file__).resolve().parents[1]
 CHEETAH = "domino/HalfCheetah-m-d-v0"
 
@@ -259,9 +261,9 @@ def test_a_killed_peer_run_resumes_with_the_records_of_an_uninterrupted_one(tmp_
     _mbrl()
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert peer.main([*TINY_TWO, "--out", str(whole)]) == 0
-    want = peer._read_records(whole)
+    want = read_metrics(whole)
     assert peer.main([*TINY_TWO, "--eval-every", "2", "--out", str(tmp_path / "every2")]) == 0
-    assert [("test_return" in r) for r in peer._read_records(tmp_path / "every2")] == [False, True]  # the last only
+    assert [("test_return" in r) for r in read_metrics(tmp_path / "every2")] == [False, True]  # the last only
     train_model, build_model_env = peer._train_model, peer.build_model_env
     generators, seen, kill = [], [], [True]
 
@@ -279,7 +281,7 @@ def test_a_killed_peer_run_resumes_with_the_records_of_an_uninterrupted_one(tmp_
     monkeypatch.setattr(peer, "_train_model", killed_at_the_second)
     with pytest.raises(KeyboardInterrupt):
         peer.main([*TINY_TWO, "--out", str(cut)])
-    assert len(peer._read_records(cut)) == 1 and peer._state_iteration(cut) == 0
+    assert len(read_metrics(cut)) == 1 and peer._state_iteration(cut) == 0
     killed = seen.pop()
     assert peer.main([*TINY_TWO, "--out", str(cut)]) == 0
     assert len(seen) == 2 and not kill and "resuming after iteration 0" in capsys.readouterr().out  # only iteration 1 ran
@@ -290,10 +292,10 @@ def test_a_killed_peer_run_resumes_with_the_records_of_an_uninterrupted_one(tmp_
             np.testing.assert_array_equal(a, b)
         else:
             assert a == b
-    assert _untimed(peer._read_records(cut)) == _untimed(want)
-    # the kill between peer-state.pt and the metrics line: the line is appended from the state file
+    assert _untimed(read_metrics(cut)) == _untimed(want)
+    # the kill between peer-state.pt and the metrics line (here mid-append: a torn line): the line is appended
     lines = (cut / "metrics.jsonl").read_text().splitlines(keepends=True)
-    (cut / "metrics.jsonl").write_text(lines[0])
+    (cut / "metrics.jsonl").write_text(lines[0] + lines[1][:20])
     assert peer.main([*TINY_TWO, "--out", str(cut)]) == 0 and len(seen) == 2  # nothing trained
     assert (cut / "metrics.jsonl").read_text() == "".join(lines)
     # a peer run without a state file (an older version's) is refused, not restarted
