@@ -5,7 +5,7 @@
 # measured on one core of the 2-core CPU here beside two other runs (10k env steps): CrippledHalfCheetah-m-d
 # vanilla / T-MCL / DOMINO 36 / 46 / 42 min, its oracle 9 min; Ant-m-d 42 / 51 / 57 min, its oracle 25 min;
 # CrippledAnt-m-d vanilla / T-MCL 40 / 83 min (T-MCL beside three runs), its oracle 27 min; SlimHumanoid-m-d vanilla
-# / DOMINO 67 / 95 min (beside three runs), its oracle 34 min; `domino visualize` of a context run 10-20 min on top.
+# / T-MCL / DOMINO 67 / 57 / 95 min (beside three runs), its oracle 34 min; `domino visualize` of a context run 10-20 min on top.
 # eval.every 5: only the last of the 5 iterations is evaluated (the tables score the last; evaluating every
 # iteration is about a third of a run's wall here); the training is the same, so runs finished with every
 # iteration evaluated count as finished (domino.config.run_identity). The learning curves are the budget table's.
