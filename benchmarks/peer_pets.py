@@ -209,13 +209,13 @@ def peer_config(args: argparse.Namespace, version: str) -> dict[str, Any]:
     }
 
 
-STATE = "peer-state.pt"  # after each iteration: what the next one needs (not a small output: `domino collect` skips it)
-
-
-def check_run_dir(run_dir: Path, cfg: Mapping[str, Any] | None = None) -> int:
-    """The completed iterations a run in ``run_dir`` resumes after (0: a fresh or empty directory). PeerError for a
-    file, another config (``cfg``: this command's), or metrics that the state file does not cover."""
+def check_run_dir(run_dir: Path, cfg: Mapping[str, Any] | None = None) -> dict[str, Any] | None:
+    """The state file a run in ``run_dir`` resumes from (after its iteration ``state["iteration"]``; None: a fresh or
+    empty directory). PeerError for a file, another config (``cfg``: this command's), or metrics that the state file
+    does not cover."""
     import yaml
+
+    from domino.runs import PEER_STATE, read_metrics
 
     if run_dir.is_file():
         raise PeerError(f"{str(run_dir)!r} is a file, not a run directory")
@@ -224,28 +224,23 @@ def check_run_dir(run_dir: Path, cfg: Mapping[str, Any] | None = None) -> int:
         diff = sorted(k for k in set(saved) | set(cfg) if saved.get(k) != cfg.get(k))
         raise PeerError(f"{str(run_dir)!r} holds a peer run with another config (differs in {', '.join(diff)}); "
                         f"use another --out")
-    from domino.runs import read_metrics
-
     done = len(read_metrics(run_dir))  # strict, as our runs' (a torn last line is not a record)
-    state = _state_iteration(run_dir)
+    state = _load_state(run_dir) if (run_dir / PEER_STATE).exists() else None
     if done and state is None:
-        raise PeerError(f"{str(run_dir)!r} holds {done} metrics lines and no {STATE} (a run of an older version, "
-                        f"not resumable): use another --out")
-    if state is not None and not done <= state + 1 <= done + 1:
-        raise PeerError(f"{str(run_dir / STATE)!r} is at iteration {state} but metrics.jsonl holds {done} lines")
-    return 0 if state is None else state + 1
-
-
-def _state_iteration(run_dir: Path) -> int | None:
-    if not (run_dir / STATE).exists():
-        return None
-    return int(_load_state(run_dir)["iteration"])
+        raise PeerError(f"{str(run_dir)!r} holds {done} metrics lines and no {PEER_STATE} (a run of an older "
+                        f"version, not resumable): use another --out")
+    if state is not None and not done <= state["iteration"] + 1 <= done + 1:
+        raise PeerError(f"{str(run_dir / PEER_STATE)!r} is at iteration {state['iteration']} but metrics.jsonl holds "
+                        f"{done} lines")
+    return state
 
 
 def _load_state(run_dir: Path) -> dict[str, Any]:
     import torch
 
-    return torch.load(run_dir / STATE, map_location="cpu", weights_only=False)
+    from domino.runs import PEER_STATE
+
+    return torch.load(run_dir / PEER_STATE, map_location="cpu", weights_only=False)
 
 
 def _save_state(run_dir: Path, it: int, record: dict, model, trainer, generator, buffer, episodes: list) -> None:
@@ -254,6 +249,7 @@ def _save_state(run_dir: Path, it: int, record: dict, model, trainer, generator,
 
     import torch
 
+    from domino.runs import PEER_STATE
     from domino.utils import atomic_write_bytes
 
     payload = {"iteration": it, "record": record, "model": model.state_dict(), "elites": model.model.elite_models,
@@ -262,7 +258,7 @@ def _save_state(run_dir: Path, it: int, record: dict, model, trainer, generator,
                "episodes": [(ep.obs, ep.act, ep.rew, ep.env_key) for ep in episodes]}
     blob = io.BytesIO()
     torch.save(payload, blob)
-    atomic_write_bytes(run_dir / STATE, blob.getvalue())
+    atomic_write_bytes(run_dir / PEER_STATE, blob.getvalue())
 
 
 def _add_to_buffer(buffer, episodes) -> None:
@@ -477,14 +473,16 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
     from domino.training.rollout import RolloutStats, make_envs, rollout
     from domino.utils import append_jsonl, atomic_write_text, seed_everything
 
+    from domino import config as C
     from domino.data import Episode
-    from domino.runs import read_metrics, repair_metrics, scan_metrics
+    from domino.runs import repair_metrics, scan_metrics
 
     run_dir = Path(args.out)
     torch.set_num_threads(1)
     env_id = env_info(args.env).id
     cfg = peer_config(args, mbrl_version())
-    start = check_run_dir(run_dir, cfg)
+    state = check_run_dir(run_dir, cfg)  # loaded once: the resume's whole state
+    start = 0 if state is None else int(state["iteration"]) + 1
     if not (run_dir / "config.yaml").exists():
         atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
 
@@ -508,10 +506,9 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
     collect_env = make_envs(env_id, "train", 1, args.episode_length)
     n_envs = min(10, args.episodes_per_iteration)
     random_envs = make_envs(env_id, "train", n_envs, args.episode_length)
-    records, all_eps, wall_before = read_metrics(run_dir), [], 0.0
-    if start:  # resume after iteration start - 1: a torn last line dropped, a line the kill missed appended
-        state = _load_state(run_dir)
-        records = repair_metrics(scan_metrics(run_dir), state)
+    records = repair_metrics(scan_metrics(run_dir), state)  # a torn last line dropped, a line a kill missed appended
+    all_eps, wall_before = [], 0.0
+    if state is not None:  # resume after iteration start - 1
         all_eps = [Episode(obs=o, act=a, rew=r, env_key=k) for o, a, r, k in state["episodes"]]
         _add_to_buffer(buffer, all_eps)
         buffer.rng.bit_generator.state = state["buffer_rng"]
@@ -524,6 +521,8 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
         wall_before = float(records[-1]["wall_s"])
         log(f"resuming after iteration {start - 1} of {cfg['iterations']} ({records[-1]['env_steps']} env steps)")
     env_steps = sum(len(ep.act) for ep in all_eps)
+    eval_schedule = C.EvalConfig(episode_length=EVAL_EPISODE_LENGTH, train_episodes=EVAL_TRAIN_EPISODES,
+                                 settings=EVAL_SETTINGS, every=int(args.eval_every))  # our protocol, our schedule
     t_run = time.perf_counter() - wall_before
     for it in range(start, cfg["iterations"]):
         seed_everything(loop_seed(args.seed, it, 0))
@@ -548,7 +547,7 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
         train_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         result, eval_stats = {}, RolloutStats()
-        evaluates = (it + 1) % args.eval_every == 0 or it == cfg["iterations"] - 1  # = our EvalConfig.evaluates
+        evaluates = eval_schedule.evaluates(it, cfg["iterations"])
         for split, pairs in (eval_plan(env_id, args.seed, it) if evaluates else {}).items():
             keys, returns = [], []
             for setting, reset_seed in pairs:

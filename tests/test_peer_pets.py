@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 
-from domino.runs import read_metrics
+from domino.runs import PEER_STATE, read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 CHEETAH = "domino/HalfCheetah-m-d-v0"
@@ -281,7 +281,7 @@ def test_a_killed_peer_run_resumes_with_the_records_of_an_uninterrupted_one(tmp_
     monkeypatch.setattr(peer, "_train_model", killed_at_the_second)
     with pytest.raises(KeyboardInterrupt):
         peer.main([*TINY_TWO, "--out", str(cut)])
-    assert len(read_metrics(cut)) == 1 and peer._state_iteration(cut) == 0
+    assert len(read_metrics(cut)) == 1 and peer._load_state(cut)["iteration"] == 0
     killed = seen.pop()
     assert peer.main([*TINY_TWO, "--out", str(cut)]) == 0
     assert len(seen) == 2 and not kill and "resuming after iteration 0" in capsys.readouterr().out  # only iteration 1 ran
@@ -299,7 +299,7 @@ def test_a_killed_peer_run_resumes_with_the_records_of_an_uninterrupted_one(tmp_
     assert peer.main([*TINY_TWO, "--out", str(cut)]) == 0 and len(seen) == 2  # nothing trained
     assert (cut / "metrics.jsonl").read_text() == "".join(lines)
     # a peer run without a state file (an older version's) is refused, not restarted
-    (cut / peer.STATE).unlink()
+    (cut / PEER_STATE).unlink()
     assert peer.main([*TINY_TWO, "--out", str(cut)]) == 2
     assert "not resumable" in capsys.readouterr().err
 

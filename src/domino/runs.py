@@ -41,6 +41,7 @@ import numpy as np
 import yaml
 
 CONFIG, METRICS, CHECKPOINT, BUFFER, TB, LOCK = "config.yaml", "metrics.jsonl", "checkpoint.pt", "buffer", "tb", ".lock"
+PEER_STATE = "peer-state.pt"  # benchmarks/peer_pets.py's checkpoint (not a small output: `domino collect` skips it)
 VISUALIZE = "visualize"  # `domino visualize RUN`'s default output folder, inside the run (visualize.json, .md, PNGs)
 VISUALIZE_JSON, VISUALIZE_MD = f"{VISUALIZE}/visualize.json", f"{VISUALIZE}/visualize.md"
 

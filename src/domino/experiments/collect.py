@@ -54,6 +54,13 @@ def _check_target(k: Kept) -> None:
         raise RunDirError(f"{str(k.target)!r} holds {have} iterations, {str(k.source)!r} only {k.done}: not overwritten")
 
 
+def run_dirs(source: Path) -> list[Path]:
+    """Every run directory under ``source`` (any depth: a folder holding config.yaml; Ray's ``_ray`` bookkeeping
+    skipped), sorted."""
+    source = Path(source)
+    return [p.parent for p in sorted(source.rglob(CONFIG)) if "_ray" not in p.relative_to(source).parts]
+
+
 def collect(source: Path, dest: Path, unfinished: Path | None = None) -> list[Kept]:
     """Copy the small outputs of every run directory under ``source`` (any depth; ``_ray`` bookkeeping skipped; empty
     files left out) to
@@ -62,7 +69,7 @@ def collect(source: Path, dest: Path, unfinished: Path | None = None) -> list[Ke
     another run or more iterations."""
     source, dest = Path(source), Path(dest)
     plan: list[Kept] = []
-    for run_dir in (p.parent for p in sorted(source.rglob(CONFIG)) if "_ray" not in p.relative_to(source).parts):
+    for run_dir in run_dirs(source):
         done = len(read_metrics(run_dir))  # each metrics file read once
         if not done:
             continue

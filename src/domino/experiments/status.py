@@ -3,11 +3,12 @@ time, the writing process), for runs left going in the background or across sess
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from domino.experiments.collect import planned_iterations
-from domino.runs import CHECKPOINT, CONFIG, read_metrics, writer_pid
+from domino.experiments.collect import planned_iterations, run_dirs
+from domino.runs import CHECKPOINT, PEER_STATE, read_metrics, writer_pid
 
 
 @dataclass(frozen=True)
@@ -36,13 +37,12 @@ def run_status(run_dir: Path) -> RunStatus:
     records = read_metrics(run_dir)
     last = records[-1] if records else {}
     return RunStatus(run_dir, len(records), planned_iterations(run_dir), last.get("env_steps"), last.get("wall_s"),
-                     writer_pid(run_dir), (run_dir / CHECKPOINT).exists() or (run_dir / "peer-state.pt").exists())
+                     writer_pid(run_dir), (run_dir / CHECKPOINT).exists() or (run_dir / PEER_STATE).exists())
 
 
 def tree_status(root: Path) -> list[RunStatus]:
     """Every run directory under ``root`` (any depth, Ray's ``_ray`` bookkeeping skipped), sorted by path."""
-    root = Path(root)
-    return [run_status(p.parent) for p in sorted(root.rglob(CONFIG)) if "_ray" not in p.relative_to(root).parts]
+    return [run_status(d) for d in run_dirs(root)]
 
 
 def format_status(rows: list[RunStatus], root: Path) -> str:
@@ -53,9 +53,6 @@ def format_status(rows: list[RunStatus], root: Path) -> str:
         steps = "-" if r.env_steps is None else str(r.env_steps)
         wall = "-" if r.wall_s is None else f"{r.wall_s / 60:.1f}"
         lines.append(f"{name:<48} {f'{r.done}/{r.total}':>10} {steps:>10} {wall:>9}  {r.state}")
-    counts: dict[str, int] = {}
-    for r in rows:
-        key = r.state.split(" (")[0]
-        counts[key] = counts.get(key, 0) + 1
+    counts = Counter(r.state.split(" (")[0] for r in rows)  # "running (pid N)" counts as running
     lines.append(", ".join(f"{n} {k}" for k, n in counts.items()) or f"no run directories under {root}")
     return "\n".join(lines)
