@@ -14,6 +14,7 @@ from domino import config as C
 from domino.cli import app
 from domino.experiments.collect import SMALL_FILES, collect
 from domino.experiments.report import load_runs
+from domino.experiments.status import tree_status
 from domino.runs import RunDirError
 
 
@@ -82,3 +83,15 @@ def test_cli_prints_one_line_per_run_and_rejects_a_missing_source(tmp_path: Path
     assert res.exit_code == 0 and res.output.startswith("finished (3 of 3 iterations): ")
     res = CliRunner().invoke(app, ["collect", str(tmp_path / "nope"), str(tmp_path / "results")])
     assert res.exit_code == 2 and "is not a directory" in res.output
+
+
+def test_report_collect_and_status_walk_the_same_run_dirs_and_skip_rays_bookkeeping(tmp_path: Path) -> None:
+    src = tmp_path / "src"
+    run = _run(src, "domino-smoke-s0", 3)
+    ray_copy = src / "_ray" / "trial" / "pendulum-m-l" / "domino-smoke-s0"  # a config.yaml in Ray's bookkeeping
+    ray_copy.mkdir(parents=True)
+    for f in ("config.yaml", "metrics.jsonl"):
+        (ray_copy / f).write_bytes((run / f).read_bytes())
+    assert [r.path for r in load_runs(src)] == [run]  # the report would count seed 0 twice otherwise
+    assert [k.source for k in collect(src, tmp_path / "results")] == [run]
+    assert [s.path for s in tree_status(src)] == [run]

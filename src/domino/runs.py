@@ -280,6 +280,13 @@ def scan_metrics(run_dir: str | os.PathLike) -> MetricsFile:
     return out
 
 
+def run_dirs(root: str | os.PathLike) -> list[Path]:
+    """Every run directory under ``root``, any depth (a folder holding config.yaml; Ray's ``_ray`` bookkeeping
+    skipped), sorted."""
+    root = Path(root)
+    return [p.parent for p in sorted(root.rglob(CONFIG)) if "_ray" not in p.relative_to(root).parts]
+
+
 def read_metrics(run_dir: str | os.PathLike) -> list[dict]:
     """Every record of ``run_dir/metrics.jsonl`` (strict: RunDirError for a malformed line; a torn last line is
     not a record); [] where there is no file."""

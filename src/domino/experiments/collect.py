@@ -11,7 +11,16 @@ from pathlib import Path
 
 import yaml
 
-from domino.runs import CONFIG, METRICS, VISUALIZE_JSON, VISUALIZE_MD, RunDirError, load_run_config, read_metrics
+from domino.runs import (
+    CONFIG,
+    METRICS,
+    VISUALIZE_JSON,
+    VISUALIZE_MD,
+    RunDirError,
+    load_run_config,
+    read_metrics,
+    run_dirs,
+)
 from domino.training.ppo import load_ppo_config
 from domino.utils import atomic_write_bytes
 
@@ -52,13 +61,6 @@ def _check_target(k: Kept) -> None:
     have = len(read_metrics(k.target))
     if have > k.done:
         raise RunDirError(f"{str(k.target)!r} holds {have} iterations, {str(k.source)!r} only {k.done}: not overwritten")
-
-
-def run_dirs(source: Path) -> list[Path]:
-    """Every run directory under ``source`` (any depth: a folder holding config.yaml; Ray's ``_ray`` bookkeeping
-    skipped), sorted."""
-    source = Path(source)
-    return [p.parent for p in sorted(source.rglob(CONFIG)) if "_ray" not in p.relative_to(source).parts]
 
 
 def collect(source: Path, dest: Path, unfinished: Path | None = None) -> list[Kept]:

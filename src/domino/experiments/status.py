@@ -7,8 +7,8 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from domino.experiments.collect import planned_iterations, run_dirs
-from domino.runs import CHECKPOINT, PEER_STATE, read_metrics, writer_pid
+from domino.experiments.collect import planned_iterations
+from domino.runs import CHECKPOINT, PEER_STATE, read_metrics, run_dirs, writer_pid
 
 
 @dataclass(frozen=True)

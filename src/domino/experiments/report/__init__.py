@@ -18,20 +18,25 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from domino.experiments.report.plots import CURVES, baseline_lines, group_figures, plot_learning_curves, plot_pred_error
+from domino.experiments.report.plots import (
+    CURVES,
+    baseline_lines,
+    group_figures,
+    plot_learning_curves,
+    plot_pred_error,
+)
 from domino.experiments.report.runs import (
     BASELINE_METHODS,
     ICEM_ONLY,
     NOT_BUDGET,
     PRIVILEGED_METHODS,
     Run,
+    as_runs,
     budget_text,
     eval_protocol,
-    as_runs,
     load_runs,
     method_label,
     planner_budget,
-    run_dirs,
 )
 from domino.experiments.report.scores import normalised_scores, run_cost
 from domino.experiments.report.stats import (
@@ -43,7 +48,13 @@ from domino.experiments.report.stats import (
     paired_interval,
     stratified_bootstrap_ci,
 )
-from domino.experiments.report.tables import CONTEXT_BASE, group_tables, scores_markdown, suite_markdown
+from domino.experiments.report.tables import (
+    CONTEXT_BASE,
+    group_tables,
+    scores_markdown,
+    suite_markdown,
+)
+from domino.runs import run_dirs
 
 __all__ = [
     "BASELINE_METHODS", "BOOTSTRAP_REPS", "CONTEXT_BASE", "CURVES", "ICEM_ONLY", "NOT_BUDGET", "PRIVILEGED_METHODS",

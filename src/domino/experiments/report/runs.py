@@ -12,7 +12,7 @@ import numpy as np
 import yaml
 
 from domino import config as C
-from domino.runs import evaluated, read_metrics
+from domino.runs import evaluated, read_metrics, run_dirs
 
 BASELINE_METHODS = ("oracle", "random")  # reference rows, not competitors
 PRIVILEGED_METHODS = ("oracle-context",)  # sees the true confounders: a ceiling, never a competitor
@@ -133,11 +133,6 @@ def scored_records(runs: list[Run]) -> tuple[int, list[int]]:
     common = set.intersection(*map(set, done))
     it = max(common) if common else min(d[-1] for d in done)
     return it, [max((i for i in d if i <= it), default=d[0]) for d in done]
-
-
-def run_dirs(root: Path | str) -> list[Path]:
-    """The run directories under a folder, any depth (every folder holding a config.yaml), sorted."""
-    return [p.parent for p in sorted(Path(root).rglob("config.yaml"))]
 
 
 def as_runs(runs: Path | Run | Iterable[Path | Run]) -> list[Run]:
