@@ -13,13 +13,15 @@ HalfCheetah / Hopper). Iteration 0 acts uniformly at random, as ours (``collect.
 and as mbrl-lib's PETS (``initial_exploration_steps`` random steps); it uses our ``RandomAgent`` with our
 loop's seeds, so iteration 0's data is the data our loop collects for the same seed.
 
-Writes RUN_DIR/config.yaml (``kind: peer``) and RUN_DIR/metrics.jsonl (one line per iteration, the keys
-our loop writes that reports read, plus mbrl's ``train_epochs`` / ``grad_steps``). ``--eval-every N`` evaluates
-only every N-th iteration and the last, as our ``eval.every``. Resumable: after every iteration RUN_DIR/peer-state.pt
-(written atomically before the metrics line) holds what the next iteration needs: the model's weights and elites,
-the Adam state, the collected episodes and the buffer's and planner's RNG states (every iteration reseeds the
-global RNGs, as our loop does), so rerunning the same command continues after the last completed iteration with
-the records an uninterrupted run writes (bar timings). Another config in RUN_DIR is refused.
+Writes RUN_DIR/config.yaml (``kind: peer``) and RUN_DIR/metrics.jsonl (one line per iteration, the keys our loop
+writes that reports read, plus mbrl's ``train_epochs`` / ``grad_steps``). ``--eval-every N`` evaluates only every
+N-th iteration and the last, as our ``eval.every``; the evaluation plans on a model env with a generator of its own
+(seeded per evaluation), so N changes nothing that is collected or trained. Resumable: after every iteration
+RUN_DIR/peer-state.pt (written atomically before the metrics line) holds what the next iteration needs: the model's
+weights and elites, the Adam state, the collected episodes and the buffer's and planner's RNG states (every
+iteration reseeds the global RNGs, as our loop does), so rerunning the same command continues after the last
+completed iteration with the records an uninterrupted run writes (bar timings). Another config in RUN_DIR is
+refused.
 
 ``--speed``: in one process, one torch thread, the time per env step of mbrl-lib's planner
 (``TrajectoryOptimizerAgent`` + ``CEMOptimizer``, GaussianMLP E x 4 x 200) and of ours
@@ -492,6 +494,10 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
     low, high = probe.action_space.low, probe.action_space.high
     model = build_mbrl_model(env_id, obs_dim, act_dim, args.ensemble_size, args.num_elites, args.num_layers,
                              args.hid_size)
+    # the evaluation's model env samples from a generator of its own, seeded per evaluation as our loop seeds its
+    # evaluation agents: how often the run evaluates (--eval-every) leaves what it collects and trains unchanged
+    eval_generator = torch.Generator(device="cpu")
+    eval_model_env = build_model_env(probe, model, env_id, eval_generator)
     generator = torch.Generator(device="cpu").manual_seed(int(args.seed))  # as mbrl.algorithms.pets
     model_env = build_model_env(probe, model, env_id, generator)
     trainer = mbrl.models.ModelTrainer(model, optim_lr=args.lr, weight_decay=args.weight_decay)
@@ -499,8 +505,8 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
     buffer = mbrl.util.ReplayBuffer(args.steps, (obs_dim,), (act_dim,), obs_type=dtype, action_type=dtype,
                                     reward_type=dtype, rng=np.random.default_rng(args.seed))
 
-    def agents(count: int):
-        return MbrlAgents([build_mbrl_agent(model_env, low, high, args.population, args.horizon, args.cem_iterations,
+    def agents(count: int, planning_env=model_env):
+        return MbrlAgents([build_mbrl_agent(planning_env, low, high, args.population, args.horizon, args.cem_iterations,
                                             args.elite_ratio, args.alpha, args.particles) for _ in range(count)])
 
     collect_env = make_envs(env_id, "train", 1, args.episode_length)
@@ -548,11 +554,12 @@ def _run(args: argparse.Namespace, log) -> list[dict]:
         t0 = time.perf_counter()
         result, eval_stats = {}, RolloutStats()
         evaluates = eval_schedule.evaluates(it, cfg["iterations"])
+        eval_generator.manual_seed(loop_seed(args.seed, it, 3))
         for split, pairs in (eval_plan(env_id, args.seed, it) if evaluates else {}).items():
             keys, returns = [], []
             for setting, reset_seed in pairs:
                 env = make_envs(env_id, split, 1, EVAL_EPISODE_LENGTH, [setting])
-                ep = rollout(env, agents(1), EVAL_EPISODE_LENGTH, [reset_seed], eval_stats)[0]
+                ep = rollout(env, agents(1, eval_model_env), EVAL_EPISODE_LENGTH, [reset_seed], eval_stats)[0]
                 keys.append(ep.env_key)
                 returns.append(float(ep.rew.sum()))
                 env[0].close()

@@ -263,7 +263,10 @@ def test_a_killed_peer_run_resumes_with_the_records_of_an_uninterrupted_one(tmp_
     assert peer.main([*TINY_TWO, "--out", str(whole)]) == 0
     want = read_metrics(whole)
     assert peer.main([*TINY_TWO, "--eval-every", "2", "--out", str(tmp_path / "every2")]) == 0
-    assert [("test_return" in r) for r in read_metrics(tmp_path / "every2")] == [False, True]  # the last only
+    every2 = read_metrics(tmp_path / "every2")
+    assert [("test_return" in r) for r in every2] == [False, True]  # the last only
+    # evaluating iteration 0 changed nothing iteration 1 collected or trained (its own planning generator)
+    assert _untimed(every2)[1] == _untimed(want)[1] and every2[0]["collect_return"] == want[0]["collect_return"]
     train_model, build_model_env = peer._train_model, peer.build_model_env
     generators, seen, kill = [], [], [True]
 
