@@ -55,7 +55,8 @@ instantiated activation module).
 Examples::
 
     OMP_NUM_THREADS=1 /work/peer-venv/bin/python benchmarks/peer_pets.py --env halfcheetah-m-d --seed 0 \\
-        --steps 2000 --out results/peer/halfcheetah-m-d/pets-mbrl-s0
+        --steps 10000 --population 100 --horizon 15 --particles 5 --eval-every 5 \\
+        --out runs/peer/halfcheetah-m-d/pets-mbrl-s0   # the committed results/peer run's budget
     OMP_NUM_THREADS=1 /work/peer-venv/bin/python benchmarks/peer_pets.py --speed --out speed.json
 """
 

@@ -43,3 +43,4 @@ eval:
   settings: corners
   train_episodes: 4
   episode_length: 200
+  every: 5
