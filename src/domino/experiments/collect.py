@@ -11,16 +11,8 @@ from pathlib import Path
 
 import yaml
 
-from domino.runs import (
-    CONFIG,
-    METRICS,
-    VISUALIZE_JSON,
-    VISUALIZE_MD,
-    RunDirError,
-    load_run_config,
-    read_metrics,
-    run_dirs,
-)
+from domino.runs import (CONFIG, METRICS, VISUALIZE_JSON, VISUALIZE_MD, RunDirError, load_run_config, read_metrics,
+                         run_dirs)
 from domino.training.ppo import load_ppo_config
 from domino.utils import atomic_write_bytes
 

@@ -18,22 +18,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from domino.experiments.report.plots import (
-    CURVES,
-    baseline_lines,
-    group_figures,
-    plot_learning_curves,
-    plot_pred_error,
-)
+from domino.experiments.report.plots import CURVES, baseline_lines, group_figures, plot_learning_curves, plot_pred_error
 from domino.experiments.report.runs import (
     BASELINE_METHODS,
     ICEM_ONLY,
     NOT_BUDGET,
     PRIVILEGED_METHODS,
     Run,
-    as_runs,
     budget_text,
     eval_protocol,
+    as_runs,
     load_runs,
     method_label,
     planner_budget,
@@ -48,12 +42,7 @@ from domino.experiments.report.stats import (
     paired_interval,
     stratified_bootstrap_ci,
 )
-from domino.experiments.report.tables import (
-    CONTEXT_BASE,
-    group_tables,
-    scores_markdown,
-    suite_markdown,
-)
+from domino.experiments.report.tables import CONTEXT_BASE, group_tables, scores_markdown, suite_markdown
 from domino.runs import run_dirs
 
 __all__ = [
