@@ -35,6 +35,8 @@ if marker and any("default_worker" in a for a in sys.argv):
     import domino.training.loop as loop
     real = loop.train
     def train(cfg, run_dir, **kw):
+        with open(marker + ".nice", "w") as f:  # the trial worker's niceness (Ray's default raises it by 15)
+            f.write(str(os.nice(0)))
         if cfg.method == "vanilla" and cfg.seed == 0 and not os.path.exists(marker):
             first = copy.deepcopy(cfg)
             first.iterations = 1
@@ -141,6 +143,7 @@ def test_two_trial_sweep_retries_reports_and_skips_finished_trials(tmp_path, mon
     # the report over the sweep's root
     assert (out / "results.md").exists() and "| random | 1 |" in (out / "results.md").read_text()
     assert "running 2 trials on an embedded local Ray" in result.stderr
+    assert int(Path(f"{marker}.nice").read_text()) == os.nice(0)  # trials at the sweep's own niceness
     print(f"\n2-trial sweep with one retry: {first_s:.1f} s; {result.stderr.splitlines()[1]}")
 
     before = _snapshot(runs)

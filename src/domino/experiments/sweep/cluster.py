@@ -91,6 +91,9 @@ def start_ray(address: str | None, num_cpus: int | None = None) -> bool:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise RayConnectionError(f"cannot reach Ray cluster at {address}: {first}") from None
         return True
+    # Ray raises each worker's niceness by 15 (capped at 19): beside any other job a trial got a fraction of the
+    # CPU its own `domino train` would. Trials run at the sweep's niceness (`nice domino sweep` to lower both).
+    os.environ.setdefault("RAY_worker_niceness", "0")
     ray.init(address="local", num_cpus=num_cpus or _cores(), **common)
     return True
 
