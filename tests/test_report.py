@@ -4,6 +4,7 @@ IQM and stratified-bootstrap intervals. Fixture run directories are written by h
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -670,6 +671,28 @@ def test_suite_table_states_the_claims_from_paired_seeds(tmp_path: Path) -> None
     assert cells[6] == f"not established: domino {interval('domino', 'vanilla')}"
     table = text[text.index("Paired differences"):]
     assert f"| tmcl − vanilla | 3 | {1000 * 0.7 / 3:.1f} ± 47.1 | 0.23 ± 0.05 | {interval('tmcl', 'vanilla')} | 3/3 / 3/3 |" in table
+
+
+def test_suite_table_has_methods_not_sweep_variants(tmp_path: Path) -> None:
+    """vanilla and tmcl (seeds 0, 1) beside a sweep variant of vanilla (``vanilla-lr``, variant.yaml): the suite table
+    has the two methods as columns and not the variant, which keeps its row in the env's own tables; an env row
+    that would hold variants only is not in the suite table."""
+    write_run(tmp_path, "oracle", 0, [{S1: -100.0, S2: -300.0}], [-200.0])
+    write_run(tmp_path, "random", 0, [{S1: -1100.0, S2: -1300.0}], [-1200.0])
+    for method in ("vanilla", "tmcl"):
+        for seed in (0, 1):
+            write_run(tmp_path, method, seed, [{S1: -600.0, S2: -800.0}], [-700.0])
+    variant = write_run(tmp_path, "vanilla", 0, [{S1: -600.0, S2: -800.0}], [-700.0], overrides={"model.lr": 0.5},
+                        name="vanilla-lr-demo-s0")
+    (variant / "variant.yaml").write_text(yaml.safe_dump({"name": "vanilla-lr", "method": "vanilla", "set": {}}))
+    text = report(tmp_path, tmp_path / "out", reps=50)
+    suite = text[text.index("## The suite"):text.index(f"## {ENV}")]
+    assert "| env | presets | vanilla | tmcl | DOMINO ≥ T-MCL | contexts ≥ vanilla |" in suite
+    assert "vanilla-lr" not in suite and "| vanilla-lr | 1 |" in text[text.index(f"## {ENV}"):]
+    only_variants = tmp_path / "variants"
+    for name in ("oracle-demo-s0", "random-demo-s0", "vanilla-lr-demo-s0"):
+        shutil.copytree(tmp_path / "pendulum-m-l" / name, only_variants / "pendulum-m-l" / name)
+    assert "## The suite" not in report(only_variants, only_variants / "out", reps=50)
 
 
 def test_suite_table_without_common_seeds_says_not_measured(root: Path) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 
 from domino.experiments.report.runs import BASELINE_METHODS, Run, _curves, _last_values
 from domino.experiments.report.stats import BOOTSTRAP_REPS, _mean_std, claim_verdict, paired_interval
+from domino.methods import METHODS
 from domino.runs import VISUALIZE_JSON
 
 
@@ -353,15 +354,21 @@ def _suite_cell(e: Mapping[str, Any]) -> str:
     return f"{ret} / {iqm_text} ({n}, {f'{steps / 1000:g}k' if steps >= 1000 else steps})"
 
 
+def _suite_column(method: str, entry: Mapping[str, Any]) -> bool:
+    """Whether a row is a column of the suite table: a model-based method of ``METHODS`` or the peer, not PPO and
+    not a sweep variant (those rows are named after the variant)."""
+    return not entry["ppo"] and (method in METHODS or entry["peer"])
+
+
 def suite_markdown(scores: Mapping[str, list[Mapping[str, Any]]]) -> str:
     """The suite table, shaped like the paper's model-based table: one row per (env, planner budget) with oracle
     and random rows, one column per model-based method (test return ± std over seeds / test-split normalised IQM
     [95% CI] (seeds)), and the plain statements: DOMINO ≥ T-MCL and contexts ≥ vanilla in paired seeds."""
     rows = [(env, g) for env, groups in scores.items() for g in groups
-            if g["normalised"] and any(not e["ppo"] for e in g["methods"].values())]
+            if g["normalised"] and any(_suite_column(m, e) for m, e in g["methods"].items())]
     if not rows:
         return ""
-    entry_of = {m: e for _, g in rows for m, e in g["methods"].items() if not e["ppo"]}
+    entry_of = {m: e for _, g in rows for m, e in g["methods"].items() if _suite_column(m, e)}
     methods = sorted(entry_of, key=lambda m: (entry_of[m]["privileged"], entry_of[m]["peer"],
                                               SUITE_ORDER.index(m) if m in SUITE_ORDER else len(SUITE_ORDER), m))
     labels = {m: e["label"] for m, e in entry_of.items()}
@@ -370,11 +377,13 @@ def suite_markdown(scores: Mapping[str, list[Mapping[str, Any]]]) -> str:
              "iteration scored: the last every seed reached); 0 = random, "
              "1 = the oracle at the same planner budget. Statements from paired seeds (same-seed differences of the "
              "normalised test score, last iteration): reproduced when the 95 % Student-t interval of the mean "
-             "difference lies at or above 0, not reproduced when it lies below, not established when it holds 0.\n",
+             "difference lies at or above 0, not reproduced when it lies below, not established when it holds 0. "
+             "Sweep variants (a method with changed settings, e.g. a budget lever) are not columns: they are in "
+             "each env's section.\n",
              "| env | presets | " + " | ".join(labels[m] for m in methods) + " | DOMINO ≥ T-MCL | contexts ≥ vanilla |",
              "|---|---|" + "---:|" * len(methods) + "---|---|"]
     for env, g in rows:
-        entries = {m: e for m, e in g["methods"].items() if not e["ppo"]}
+        entries = {m: e for m, e in g["methods"].items() if _suite_column(m, e)}
         presets = sorted({p for e in entries.values() for p in e["presets"] if p})
         cells = ["–" if m not in entries else _suite_cell(entries[m]) for m in methods]
         lines.append(f"| {g['alias']} | {', '.join(presets)} | " + " | ".join(cells)
