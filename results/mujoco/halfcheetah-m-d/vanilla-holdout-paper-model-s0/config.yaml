@@ -33,6 +33,7 @@ eval:
   episode_length: 200
   train_episodes: 4
   settings: corners
+  every: 5
 model:
   num_contexts: 2
   context_dim: 10
