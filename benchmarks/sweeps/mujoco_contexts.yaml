@@ -2,10 +2,10 @@
 # epochs, the MuJoCo preset chosen by the learning-vs-budget table, docs/results/learning-mujoco.md) on
 # HalfCheetah-m-d and Hopper-m-d, 3 seeds. A trial whose run was made under another name with the same config
 # is that run (domino.config.same_run): the budget table's Hopper-m-d `vanilla-full` runs (paper-model + full
-# epochs = `mujoco`) and its seed-0 oracle and random rows (no model: the same agent at `paper-model`) count as
-# finished here; the report shows those variant runs as `vanilla` at `mujoco`.
-# A learned run (10k env steps) is 45-67 min on Hopper-m-d, about 95 min on HalfCheetah-m-d, on one shared core of
-# this 2-core CPU: 42 trials do not fit one session; rerunning the sweep skips the finished ones (their config.yaml + metrics.jsonl committed
+# epochs = `mujoco`) and the oracle and random rows made at `paper-model` (3 seeds; no model: the same agent)
+# count as finished here; the report shows those variant runs as `vanilla` at `mujoco`.
+# A learned run (10k env steps) is 45-67 min on Hopper-m-d, 40-55 min on HalfCheetah-m-d (eval.every 5), on one
+# shared core of this 2-core CPU; an oracle row 5-18 min: 54 trials do not fit one session; rerunning the sweep skips the finished ones (their config.yaml + metrics.jsonl committed
 # under results/mujoco) and resumes unfinished ones from their checkpoints when the machine still has them.
 # eval.every 5: only the last of the 5 iterations is evaluated (the tables score the last; evaluating every
 # iteration is about a third of a run's wall here); the training is the same, so runs finished with every
@@ -14,7 +14,7 @@
 #   domino report results/mujoco --out docs/results/mujoco
 description: Contexts on MuJoCo, preset mujoco, 3 seeds, HalfCheetah-m-d and Hopper-m-d (every method)
 envs: [halfcheetah-m-d, hopper-m-d]
-methods: [vanilla, tmcl, domino, cadm, mino, ria, oracle-context]
+methods: [oracle, random, vanilla, tmcl, domino, cadm, mino, ria, oracle-context]
 seeds: 0-2
 preset: mujoco
 set: {eval.every: 5}
