@@ -269,6 +269,17 @@ def test_evaluate_on_a_file_says_it_is_not_a_directory(tmp_path):
     assert _error_line(run("evaluate", str(f))) == f"error: {str(f)!r} is a file, not a run directory"
 
 
+def test_train_help_names_every_preset():
+    import inspect
+
+    from domino.cli import train
+    from domino.config import list_presets
+
+    text = inspect.signature(train).parameters["preset"].default.help
+    named = {w.strip(" ,.;") for w in text.split("; ")[0].replace(" or ", ", ").split(", ")}
+    assert {n.split(" (")[0] for n in named} == set(list_presets())
+
+
 def test_envs_table_lists_every_split_of_every_env():
     res = run("envs")
     assert res.exit_code == 0

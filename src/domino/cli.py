@@ -86,7 +86,7 @@ def envs(
 def train(
     env: Optional[str] = typer.Option(None, "--env", help="Env id (domino/Pendulum-m-l-v0) or alias (pendulum-m-l)."),
     method: Optional[str] = typer.Option(None, "--method", help="domino, mino, tmcl, cadm, vanilla, ria, or the privileged oracle-context (case-insensitive)."),
-    preset: str = typer.Option("paper", "--preset", help="paper, reference-code, fast, demo or smoke."),
+    preset: str = typer.Option("paper", "--preset", help="paper (the appendix), reference-code (the release), paper-model, mujoco (the MuJoCo half of the suite on a CPU), learn, fast, demo-learn, demo or smoke; docs/presets.md gives every value of each."),
     seed: int = typer.Option(0, "--seed", help="Seed of everything in the run, 0 to 2**31-1."),
     out_: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value, e.g. --set planner.horizon=20 (repeatable)."),
