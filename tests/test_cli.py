@@ -1,11 +1,13 @@
 """The `domino` command: envs listing and one clear error line for bad input."""
 
+import inspect
 import json
 
 import pytest
 from typer.testing import CliRunner
 
-from domino.cli import app
+from domino.cli import app, train
+from domino.config import list_presets
 from domino.envs import ENV_IDS
 
 runner = CliRunner()
@@ -270,11 +272,6 @@ def test_evaluate_on_a_file_says_it_is_not_a_directory(tmp_path):
 
 
 def test_train_help_names_every_preset():
-    import inspect
-
-    from domino.cli import train
-    from domino.config import list_presets
-
     text = inspect.signature(train).parameters["preset"].default.help
     named = {w.strip(" ,.;") for w in text.split("; ")[0].replace(" or ", ", ").split(", ")}
     assert {n.split(" (")[0] for n in named} == set(list_presets())
