@@ -10,6 +10,12 @@
 # iteration is about a third of a run's wall here); the training is the same, so runs finished with every
 # iteration evaluated count as finished (domino.config.run_identity). The learning curves are the budget table's.
 #   domino sweep --config benchmarks/sweeps/mujoco_suite_rest.yaml
+# Seeds beyond this file's 0 (a trial already made is skipped: on the committed tree these find all 24 and all 9
+# trials finished): the reference rows, and CrippledHalfCheetah-m-d's learned rows,
+#   domino sweep --envs ant-m-d,slimhumanoid-m-d,crippledant-m-d,crippledhalfcheetah-m-d --methods oracle,random \
+#     --seeds 0-2 --preset mujoco --set eval.every=5 --out results/mujoco
+#   domino sweep --envs crippledhalfcheetah-m-d --methods vanilla,tmcl,domino --seeds 0-2 --preset mujoco \
+#     --set eval.every=5 --out results/mujoco
 #   domino report results/mujoco --out docs/results/mujoco
 description: Contexts on the rest of the MuJoCo suite, preset mujoco, seed 0 (vanilla, tmcl, domino + oracle, random)
 envs: [ant-m-d, slimhumanoid-m-d, crippledant-m-d, crippledhalfcheetah-m-d]
