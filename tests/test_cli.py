@@ -6,8 +6,8 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from domino.cli import app, train
-from domino.config import list_presets
+from domino.cli import app, sweep, train, train_ppo
+from domino.presets import PPO_PRESET_DIR, list_presets
 from domino.envs import ENV_IDS
 
 runner = CliRunner()
@@ -271,10 +271,16 @@ def test_evaluate_on_a_file_says_it_is_not_a_directory(tmp_path):
     assert _error_line(run("evaluate", str(f))) == f"error: {str(f)!r} is a file, not a run directory"
 
 
-def test_train_help_names_every_preset():
-    text = inspect.signature(train).parameters["preset"].default.help
-    named = {w.strip(" ,.;") for w in text.split("; ")[0].replace(" or ", ", ").split(", ")}
-    assert {n.split(" (")[0] for n in named} == set(list_presets())
+def test_preset_helps_name_every_preset_file():
+    """The preset helps list the preset files: train --preset the loop's, train-ppo --preset and sweep --ppo-preset PPO's."""
+    loop_help = inspect.signature(train).parameters["preset"].default.help
+    assert set(loop_help.split(":")[0].replace(" or ", ", ").split(", ")) == set(list_presets())
+    assert {"paper", "mujoco", "reference-code", "smoke"} <= set(list_presets())
+    for command in (train_ppo, sweep):
+        option = "preset" if command is train_ppo else "ppo_preset"
+        text = inspect.signature(command).parameters[option].default.help
+        listed = text.split(": ", 1)[1].split(" (")[0].rstrip(".")
+        assert set(listed.replace(" or ", ", ").split(", ")) == set(list_presets(PPO_PRESET_DIR)) == {"fast", "paper", "smoke"}
 
 
 def test_envs_table_lists_every_split_of_every_env():

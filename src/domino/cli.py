@@ -9,6 +9,7 @@ from typing import Optional
 
 import typer
 
+from domino.presets import PPO_PRESET_DIR, list_presets  # light: pathlib
 from domino.runs import VISUALIZE, run_name  # light: yaml, numpy (the CLI imports its heavy parts lazily)
 
 app = typer.Typer(
@@ -35,6 +36,11 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from domino.runs import RunDirError
 
     return (ConfigError, ConfounderError, UnknownEnvError, RunDirError, FloatingPointError, ValueError, OSError)
+
+
+def _one_of(names: list[str]) -> str:
+    """``["a", "b", "c"]`` -> ``"a, b or c"`` (the presets a ``--preset`` help lists, read from their files)."""
+    return ", ".join(names[:-1]) + f" or {names[-1]}" if len(names) > 1 else "".join(names)
 
 
 def _out_dir(value: Optional[str], flag: str = "--out") -> Optional[Path]:
@@ -86,7 +92,7 @@ def envs(
 def train(
     env: Optional[str] = typer.Option(None, "--env", help="Env id (domino/Pendulum-m-l-v0) or alias (pendulum-m-l)."),
     method: Optional[str] = typer.Option(None, "--method", help="domino, mino, tmcl, cadm, vanilla, ria, or the privileged oracle-context (case-insensitive)."),
-    preset: str = typer.Option("paper", "--preset", help="paper (the appendix), reference-code (the release), paper-model, mujoco (the MuJoCo half of the suite on a CPU), learn, fast, demo-learn, demo or smoke; docs/presets.md gives every value of each."),
+    preset: str = typer.Option("paper", "--preset", help=f"{_one_of(list_presets())}: paper is the appendix, reference-code the release, the others budgets for a CPU (mujoco: the MuJoCo half of the suite); docs/presets.md gives every value of each."),
     seed: int = typer.Option(0, "--seed", help="Seed of everything in the run, 0 to 2**31-1."),
     out_: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value, e.g. --set planner.horizon=20 (repeatable)."),
@@ -336,7 +342,7 @@ def sweep(
     preset: Optional[str] = typer.Option(None, "--preset", help="Preset of every trial (default paper)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value of every model-based and reference trial, e.g. --set iterations=5 (repeatable)."),
     out_: Optional[str] = typer.Option(None, "--out", help="Root of the run directories, OUT/<env>/<method>-<preset>-s<seed> (default runs); PPO: OUT/<env>/ppo[+METHOD]-<ppo preset>-s<seed>."),
-    ppo_preset: Optional[str] = typer.Option(None, "--ppo-preset", help="PPO preset of the ppo trials: paper, fast or smoke (default: --preset where that is one of them, else fast)."),
+    ppo_preset: Optional[str] = typer.Option(None, "--ppo-preset", help=f"PPO preset of the ppo trials: {_one_of(list_presets(PPO_PRESET_DIR))} (default: --preset where that is one of them, else fast)."),
     ppo_set: list[str] = typer.Option([], "--ppo-set", help="Override a PPO config value of every ppo trial, e.g. --ppo-set total_steps=100000 (repeatable)."),
     encoder_preset: Optional[str] = typer.Option(None, "--encoder-preset", help="ppo+METHOD: the preset of the encoder run (default --preset)."),
     encoder_seed: Optional[int] = typer.Option(None, "--encoder-seed", help="ppo+METHOD: the seed of the encoder run (default: the PPO trial's seed)."),
@@ -393,7 +399,7 @@ def train_ppo(
     env: Optional[str] = typer.Option(None, "--env", help="Env id or alias."),
     encoder: Optional[Path] = typer.Option(None, "--encoder", help="A `domino train` run directory of the same env whose encoder conditions π and V (frozen); left out: plain PPO."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Total env steps (default: the preset's; paper: 5M MuJoCo, 0.5M CartPole/Pendulum)."),
-    preset: str = typer.Option("paper", "--preset", help="PPO preset: paper, fast or smoke."),
+    preset: str = typer.Option("paper", "--preset", help=f"PPO preset: {_one_of(list_presets(PPO_PRESET_DIR))}."),
     seed: int = typer.Option(0, "--seed", help="Seed of everything in the run, 0 to 2**31-1."),
     out_: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>, method ppo or ppo+<encoder method>)."),
     set_: list[str] = typer.Option([], "--set", help="Override a PPO config value, e.g. --set objective=adaptive_kl or --set eval.every_steps=20000 (repeatable)."),

@@ -24,9 +24,8 @@ from domino.envs.registry import env_class
 from domino.methods import METHODS, ModelConfig, model_config
 from domino.planning.agent import PlannerConfig
 from domino.planning.cem import CEMConfig
+from domino.presets import PRESET_DIR, list_presets
 from domino.training.rollout import SETTING_MODES
-
-PRESET_DIR = Path(__file__).parent / "presets"
 
 
 class ConfigError(ValueError):
@@ -173,10 +172,6 @@ _KEYS: dict[str, dict[str, str]] = {
     "eval": _annotations(EvalConfig),
     "model": _annotations(ModelConfig),
 }
-
-
-def list_presets(directory: Path = PRESET_DIR) -> list[str]:
-    return sorted(p.stem for p in Path(directory).glob("*.yaml"))
 
 
 def load_preset(name: str, directory: Path = PRESET_DIR, what: str = "preset",

@@ -9,15 +9,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Mapping
 
 from domino import config as C
 from domino.config import ConfigError
 from domino.envs import env_info
+from domino.presets import PPO_PRESET_DIR as PRESET_DIR
 from domino.training.rollout import SETTING_MODES
 
-PRESET_DIR = Path(__file__).resolve().parents[2] / "presets" / "ppo"
 OBJECTIVES = ("clip", "adaptive_kl")
 EVAL_SETTINGS = SETTING_MODES  # the valid eval.settings: domino.training.rollout.evaluation_settings's
 DEVICES = C.DEVICES
