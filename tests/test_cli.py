@@ -7,8 +7,8 @@ import pytest
 from typer.testing import CliRunner
 
 from domino.cli import app, sweep, train, train_ppo
-from domino.presets import PPO_PRESET_DIR, list_presets
 from domino.envs import ENV_IDS
+from domino.presets import PPO_PRESET_DIR, list_presets
 
 runner = CliRunner()
 
