@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from domino.cli import app, sweep, train, train_ppo
 from domino.envs import ENV_IDS
-from domino.presets import PPO_PRESET_DIR, list_presets
+from domino.presets import list_ppo_presets, list_presets
 
 runner = CliRunner()
 
@@ -280,7 +280,7 @@ def test_preset_helps_name_every_preset_file():
         option = "preset" if command is train_ppo else "ppo_preset"
         text = inspect.signature(command).parameters[option].default.help
         listed = text.split(": ", 1)[1].split(" (")[0].rstrip(".")
-        assert set(listed.replace(" or ", ", ").split(", ")) == set(list_presets(PPO_PRESET_DIR)) == {"fast", "paper", "smoke"}
+        assert set(listed.replace(" or ", ", ").split(", ")) == set(list_ppo_presets()) == {"fast", "paper", "smoke"}
 
 
 def test_envs_table_lists_every_split_of_every_env():

@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from domino.presets import PPO_PRESET_DIR, list_presets  # light: pathlib
+from domino.presets import list_ppo_presets, list_presets  # light: pathlib
 from domino.runs import VISUALIZE, run_name  # light: yaml, numpy (the CLI imports its heavy parts lazily)
 
 app = typer.Typer(
@@ -342,7 +342,7 @@ def sweep(
     preset: Optional[str] = typer.Option(None, "--preset", help="Preset of every trial (default paper)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value of every model-based and reference trial, e.g. --set iterations=5 (repeatable)."),
     out_: Optional[str] = typer.Option(None, "--out", help="Root of the run directories, OUT/<env>/<method>-<preset>-s<seed> (default runs); PPO: OUT/<env>/ppo[+METHOD]-<ppo preset>-s<seed>."),
-    ppo_preset: Optional[str] = typer.Option(None, "--ppo-preset", help=f"PPO preset of the ppo trials: {_one_of(list_presets(PPO_PRESET_DIR))} (default: --preset where that is one of them, else fast)."),
+    ppo_preset: Optional[str] = typer.Option(None, "--ppo-preset", help=f"PPO preset of the ppo trials: {_one_of(list_ppo_presets())} (default: --preset where that is one of them, else fast)."),
     ppo_set: list[str] = typer.Option([], "--ppo-set", help="Override a PPO config value of every ppo trial, e.g. --ppo-set total_steps=100000 (repeatable)."),
     encoder_preset: Optional[str] = typer.Option(None, "--encoder-preset", help="ppo+METHOD: the preset of the encoder run (default --preset)."),
     encoder_seed: Optional[int] = typer.Option(None, "--encoder-seed", help="ppo+METHOD: the seed of the encoder run (default: the PPO trial's seed)."),
@@ -399,7 +399,7 @@ def train_ppo(
     env: Optional[str] = typer.Option(None, "--env", help="Env id or alias."),
     encoder: Optional[Path] = typer.Option(None, "--encoder", help="A `domino train` run directory of the same env whose encoder conditions π and V (frozen); left out: plain PPO."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Total env steps (default: the preset's; paper: 5M MuJoCo, 0.5M CartPole/Pendulum)."),
-    preset: str = typer.Option("paper", "--preset", help=f"PPO preset: {_one_of(list_presets(PPO_PRESET_DIR))}."),
+    preset: str = typer.Option("paper", "--preset", help=f"PPO preset: {_one_of(list_ppo_presets())}."),
     seed: int = typer.Option(0, "--seed", help="Seed of everything in the run, 0 to 2**31-1."),
     out_: Optional[str] = typer.Option(None, "--out", help="Run directory (default runs/<env>/<method>-<preset>-s<seed>, method ppo or ppo+<encoder method>)."),
     set_: list[str] = typer.Option([], "--set", help="Override a PPO config value, e.g. --set objective=adaptive_kl or --set eval.every_steps=20000 (repeatable)."),

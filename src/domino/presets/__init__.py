@@ -15,3 +15,8 @@ PPO_PRESET_DIR = PRESET_DIR / "ppo"
 def list_presets(directory: Path = PRESET_DIR) -> list[str]:
     """The preset names in ``directory``: its ``*.yaml`` file stems, sorted."""
     return sorted(p.stem for p in Path(directory).glob("*.yaml"))
+
+
+def list_ppo_presets() -> list[str]:
+    """The PPO preset names (``ppo/*.yaml``)."""
+    return list_presets(PPO_PRESET_DIR)

@@ -15,6 +15,7 @@ from domino import config as C
 from domino.config import ConfigError
 from domino.envs import env_info
 from domino.presets import PPO_PRESET_DIR as PRESET_DIR
+from domino.presets import list_ppo_presets  # noqa: F401  (domino.training.ppo exports it)
 from domino.training.rollout import SETTING_MODES
 
 OBJECTIVES = ("clip", "adaptive_kl")
@@ -104,10 +105,6 @@ class PPOConfig:
 # ----------------------------------------------------------------------------------------------
 # presets and overrides
 # ----------------------------------------------------------------------------------------------
-def list_ppo_presets() -> list[str]:
-    return C.list_presets(PRESET_DIR)
-
-
 def load_ppo_preset(name: str) -> dict[str, Any]:
     """A PPO preset's dotted overrides (``src/domino/presets/ppo/<name>.yaml``)."""
     return C.load_preset(name, PRESET_DIR, "PPO preset")
