@@ -14,7 +14,7 @@ from typing import Any, Mapping
 from domino import config as C
 from domino.config import ConfigError
 from domino.envs import env_info
-from domino.presets import PPO_PRESET_DIR as PRESET_DIR
+from domino.presets import PPO_PRESET_DIR
 from domino.presets import list_ppo_presets  # noqa: F401  (domino.training.ppo exports it)
 from domino.training.rollout import SETTING_MODES
 
@@ -107,7 +107,7 @@ class PPOConfig:
 # ----------------------------------------------------------------------------------------------
 def load_ppo_preset(name: str) -> dict[str, Any]:
     """A PPO preset's dotted overrides (``src/domino/presets/ppo/<name>.yaml``)."""
-    return C.load_preset(name, PRESET_DIR, "PPO preset")
+    return C.load_preset(name, PPO_PRESET_DIR, "PPO preset")
 
 
 NOT_SETTABLE = ("kind", "env", "method", "preset", "seed", "encoder", "encoder_method", "encoder_iteration", "encoder_config")

@@ -15,7 +15,8 @@ from domino import runs
 from domino.runs import CHECKPOINT, METRICS, RunDirError
 from domino.runs import derive_seed as _seed
 from domino.envs import env_info
-from domino.training.ppo.config import (PRESET_DIR, PPOConfig, apply_override, load_ppo_preset, ppo_to_dict,
+from domino.presets import PPO_PRESET_DIR
+from domino.training.ppo.config import (PPOConfig, apply_override, load_ppo_preset, ppo_to_dict,
                                         resolve_total_steps, steps_of, validate_ppo)
 from domino.training.ppo.encoder import FrozenEncoder, load_encoder, rebuild_encoder
 from domino.training.ppo.evaluation import Evaluator
@@ -38,7 +39,7 @@ def build_ppo_config(env: str, preset: str = "paper", seed: int = 0, overrides: 
     """
     C.check_seed(seed)
     info = env_info(env)
-    preset = C.canonical_preset(preset, PRESET_DIR, "PPO preset")
+    preset = C.canonical_preset(preset, PPO_PRESET_DIR, "PPO preset")
     cfg = PPOConfig(env=info.id, preset=preset, seed=seed)
     for key, value in {**load_ppo_preset(preset), **(overrides or {})}.items():
         apply_override(cfg, key, value)
