@@ -1,0 +1,84 @@
+env: domino/HalfCheetah-m-d-v0
+method: ria
+preset: mujoco
+seed: 2
+iterations: 5
+torch_threads: 1
+device: cpu
+collect:
+  episodes: 10
+  episode_length: 200
+  num_envs: 10
+  random_first_iteration: true
+planner:
+  population: 64
+  horizon: 15
+  iterations: 3
+  elites: 8
+  alpha: 0.1
+  init_var: 0.25
+  kind: icem
+  noise_beta: 0.25
+  population_decay: 1.25
+  keep_elites: 0.3
+  execute: auto
+  particles: 5
+  propagation: ts_inf
+  head_selection: adaptive
+  adapt_window: 10
+  precision: fp32
+  compile: false
+eval:
+  episodes_per_setting: 1
+  episode_length: 200
+  train_episodes: 4
+  settings: corners
+  every: 5
+model:
+  num_contexts: 2
+  context_dim: 10
+  encoder_hidden:
+  - 256
+  - 128
+  - 64
+  momentum: 0.99
+  ensemble_size: 5
+  num_heads: 1
+  hidden_size: 200
+  num_layers: 4
+  weight_decay:
+  - 2.5e-05
+  - 5.0e-05
+  - 7.5e-05
+  - 7.5e-05
+  - 0.0001
+  logvar_max_init: 0.5
+  logvar_min_init: -10.0
+  logvar_bound_coef: 0.01
+  bootstrap: true
+  backward_weight: 0.5
+  nce_weight: 1.0
+  tau_traj: 0.004
+  tau_cross: 0.1
+  num_negatives: 15
+  positive: any
+  anchor_padding: pad
+  cross_mi: clamp
+  segment_length: 10
+  head_assignment: epoch_shared
+  lr: 0.001
+  batch_size: 256
+  epochs: 50
+  max_batches_per_epoch: 0
+  grad_clip: 0.0
+  holdout_fraction: 0.0
+  patience: 5
+  improvement_threshold: 0.01
+  history: 10
+  future: 5
+  ria_head: mlp
+  ria_pairs: 64
+  ria_group: 4
+  ria_temperature: 0.6
+  ria_dist_weight: 1.0
+  ria_relation_weight: 1.0
