@@ -38,8 +38,9 @@ Modules, each importing only those above it:
 - ``loop``: ``build_ppo_config`` and ``train_ppo`` (resume, extend, refuse; one iteration's record).
 """
 
+from domino.presets import list_ppo_presets
 from domino.runs import derive_seed as _seed  # noqa: F401  (the one seed derivation; tests check it is shared)
-from domino.training.ppo.config import PPOConfig, list_ppo_presets, ppo_from_dict, ppo_to_dict, validate_ppo
+from domino.training.ppo.config import PPOConfig, ppo_from_dict, ppo_to_dict, validate_ppo
 from domino.training.ppo.encoder import load_encoder
 from domino.training.ppo.evaluation import evaluate_ppo_run
 from domino.training.ppo.learner import PPOLearner

@@ -15,7 +15,6 @@ from domino import config as C
 from domino.config import ConfigError
 from domino.envs import env_info
 from domino.presets import PPO_PRESET_DIR
-from domino.presets import list_ppo_presets  # noqa: F401  (domino.training.ppo exports it)
 from domino.training.rollout import SETTING_MODES
 
 OBJECTIVES = ("clip", "adaptive_kl")
